@@ -7,10 +7,10 @@ Eq. 1-2, in the increments of the one-step-ahead law (so offset-free against a
 constant perturbation, like Eq. 24), and the PPC part moves its target by the
 desired next error E*(k+1), as Eq. 24 does for the one-step-ahead law.
 
-Problem at sample k (decisions ``du(k), ..., du(k+N-1)``)::
+Problem at sample k (decisions ``du(k), ..., du(k+M-1)``, u held after them)::
 
-    min  w_e sum_j (r - y_hat(k+j))^2 + w_u sum_j u(k+j-1)^2 + w_du sum_j du(k+j-1)^2
-    s.t. |u(k+j-1)| <= u_max,  |du(k+j-1)| <= du_max,  j = 1..N
+    min  w_e sum_j (r - y_hat(k+j))^2 + w_u sum_j u(k+j-1)^2 + w_du sum_i du(k+i-1)^2
+    s.t. |u(k+j-1)| <= u_max,  |du(k+i-1)| <= du_max,  j = 1..N, i = 1..M
 
 with the incremental prediction ``dy(m) = -sum a_i dy(m-i) + sum b_l du(m-l)``
 from the measured increments, ``y_hat(k+j) = y(k) + dy(k+1) + ... + dy(k+j)``,
@@ -18,18 +18,25 @@ and the target ``r = y_d(k+1) - E*(k+1)`` held over the horizon (the law sees
 y_d up to k+1 only; without PPC, ``E* = 0``). With N = 1, no input weights and
 no active bound the minimiser is the one-step-ahead law of Eq. 24 (OSAC, or
 OSAC-PPC with the PPC part): test ``test_horizon_one_is_the_one_step_ahead_law``.
+The control horizon M (3 unless chosen) keeps the QP small whatever N: qrqp's
+time per sample grows fast with its number of decisions (generated C, step of
+Examples 1-2: a median of 1-5 us per sample at N = 10, M = 3, and 95-118 us at
+N = M = 10).
 
 Solver: CasADi's qrqp (an active-set QP solver whose generated C needs no
 external library), warm-started from the previous solution shifted by one
 sample, with a fixed iteration cap. The solution is accepted only if it is
 finite, meets the bounds and the KKT stationarity condition to a tolerance;
 otherwise the law falls back to the one-step-ahead increment law of Eq. 24
-(saturated to the same bounds) and the diagnostic ``qp_fallback`` is 1.
+(saturated to the same bounds) and the diagnostic ``qp_fallback`` is 1. The test
+is needed: qrqp (CasADi 3.8) reports some small box QPs solved at points that
+violate their bounds (a known class of qrqp failures, casadi issue 3141).
 
 ===============  =============================================  =============
 symbol           meaning                                        unit
 ===============  =============================================  =============
-``N``            prediction and control horizon                 samples
+``N``            prediction horizon                             samples
+``M``            control horizon (decided increments), <= N     samples
 ``w_e``          weight on the tracking error                   1/(unit of y)^2
 ``w_u``          weight on the input                            1/(unit of u)^2
 ``w_du``         weight on the input increment                  1/(unit of u)^2
@@ -57,6 +64,8 @@ from .siso_laws import parameter_vector as siso_parameter_vector
 #: Tolerance of the acceptance test: stationarity residual relative to 1 + |g|, and bound violation
 #: relative to 1 + the bound (qrqp's own tolerances are 1e-8).
 ACCEPT_TOLERANCE = 1e-6
+#: Control horizon M unless one is given: few decisions keep qrqp's active-set iterations cheap.
+DEFAULT_MOVES = 3
 #: Diagnostics of the MPC law: those of the SISO laws, then the MPC's own.
 DIAGNOSTICS = tuple(SISO_DIAGNOSTICS) + ("qp_fallback", "qp_residual", "qp_violation")
 
@@ -68,7 +77,10 @@ class MpcParameters:
     Attributes
     ----------
     horizon : int
-        N, samples, 1 <= N <= 50.
+        N, the prediction horizon (samples), 1 <= N <= 50.
+    moves : int or None
+        M, the control horizon: the first M increments are decided, u is held after them;
+        1 <= M <= N. None (the default) takes min(N, :data:`DEFAULT_MOVES`).
     weight_error, weight_input, weight_increment : float
         w_e > 0, w_u >= 0, w_du >= 0 (see the module docstring).
     du_max : float
@@ -81,6 +93,7 @@ class MpcParameters:
     """
 
     horizon: int = 10
+    moves: int | None = None
     weight_error: float = 1.0
     weight_input: float = 0.0
     weight_increment: float = 0.0
@@ -93,6 +106,10 @@ class MpcParameters:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
                 raise ValueError(f"{name} = {value!r}: expected an integer in {low}..{high}")
+        if self.moves is None:
+            object.__setattr__(self, "moves", min(self.horizon, DEFAULT_MOVES))
+        if isinstance(self.moves, bool) or not isinstance(self.moves, int) or not 1 <= self.moves <= self.horizon:
+            raise ValueError(f"moves = {self.moves!r}: expected an integer in 1..horizon = {self.horizon}")
         for name, strict in (("weight_error", True), ("weight_input", False), ("weight_increment", False)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or \
@@ -110,9 +127,9 @@ def parameter_vector(model: ArxModel, params: SisoLawParameters, mpc: MpcParamet
     return np.concatenate([siso_parameter_vector(model, params), tail])
 
 
-def mpc_state_size(na: int, nb: int, horizon: int) -> int:
-    """The SISO state, then the previous solution ``du(k-1), ..., du(k+N-2)`` (warm start)."""
-    return state_size(na, nb) + horizon
+def mpc_state_size(na: int, nb: int, moves: int) -> int:
+    """The SISO state, then the previous solution ``du(k-1), ..., du(k+M-2)`` (warm start)."""
+    return state_size(na, nb) + moves
 
 
 def _prediction(na: int, nb: int, horizon: int) -> ca.Function:
@@ -136,7 +153,85 @@ def _prediction(na: int, nb: int, horizon: int) -> ca.Function:
 
 
 @functools.lru_cache(maxsize=None)
-def mpc_law_function(na: int, nb: int, horizon: int, max_iter: int = 100) -> ca.Function:
+def qp_step_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
+    """The bounded MPC step shared by the SISO and the exoskeleton laws.
+
+    Decisions ``z = du(k..k+M-1)``, the first M = ``moves`` increments (the control horizon);
+    u is held after them, over the rest of the N = ``horizon`` predicted samples.
+    ``qp_step(F, G, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm)
+    -> (z, accepted, residual, violation)`` minimises
+    ``w_e |F + G z - target|^2 + w_u |u_prev + L z|^2 + w_du |z|^2`` over the N samples (``G``
+    given for N increments, ``L`` the running sum: ``u(k+j-1) = u_prev + z_1 + ... + z_j``)
+    subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
+    ``du0_lo <= z_1 <= du0_hi``. ``warm`` is the previous solution (shifted here).
+    ``accepted`` is 1 if the solution is finite and meets the bounds and the KKT stationarity
+    condition to :data:`ACCEPT_TOLERANCE`; ``z`` is then the minimiser.
+    """
+    if not 1 <= moves <= horizon:
+        raise ValueError(f"moves = {moves}: expected 1 <= moves <= horizon = {horizon}")
+    F, G_full = ca.MX.sym("F", horizon), ca.MX.sym("G", horizon, horizon)
+    G = G_full[:, :moves]
+    target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du = (
+        ca.MX.sym(name) for name in ("target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi",
+                                     "w_e", "w_u", "w_du"))
+    warm = ca.MX.sym("warm", moves)
+    L = ca.DM(np.tril(np.ones((horizon, moves))))
+    ones = ca.DM.ones(horizon)
+    H = 2 * (w_e * ca.mtimes(G.T, G) + w_u * ca.mtimes(L.T, L) + w_du * ca.DM.eye(moves))
+    g = 2 * (w_e * ca.mtimes(G.T, F - target * ones) + w_u * ca.mtimes(L.T, u_prev * ones))
+    # u(k) = u_prev + z_1 is bounded through z_1's own bounds (the intersection of both): a
+    # constraint row with the same gradient as a variable bound makes the active set singular.
+    # After the M moves u is constant: rows for u(k+1..k+M-1) bound all of it.
+    A = L[1:moves, :]
+    lbx = ca.vertcat(ca.fmax(du0_lo, u_lo - u_prev), -du_max * ca.DM.ones(moves - 1))
+    ubx = ca.vertcat(ca.fmin(du0_hi, u_hi - u_prev), du_max * ca.DM.ones(moves - 1))
+    rows = ca.DM.ones(moves - 1)
+    # Scaled for qrqp, whose absolute tolerances misjudge badly scaled problems (it returned bound-
+    # violating points as solved on a 3-variable box QP): the variables to the bound on du (z = d y),
+    # the cost to unit largest Hessian entry.
+    half_range = (u_hi - u_lo) / 2
+    d = ca.if_else(du_max < ca.inf, du_max, ca.if_else(half_range < ca.inf, half_range, 1.0))
+    H_y = H * d**2
+    c = ca.fmax(ca.mmax(ca.fabs(H_y)), 1e-300)
+    H_y, g_y = H_y / c, g * d / c
+    qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": A.sparsity()},
+                  {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
+                   "error_on_fail": False})
+    # The previous solution shifted by one sample, moved into this sample's bounds. (Its multipliers as
+    # qrqp's starting active set made more of qrqp's failures, not fewer.)
+    x0 = ca.fmin(ca.fmax(ca.vertcat(warm[1:], warm[moves - 1]) if moves > 1 else warm, lbx), ubx)
+    solution = qp(h=H_y, g=g_y, a=A * d, lba=(u_lo - u_prev) * rows, uba=(u_hi - u_prev) * rows,
+                  lbx=lbx / d, ubx=ubx / d, x0=x0 / d)
+    y_opt, lam_a, lam_x = solution["x"], solution["lam_a"], solution["lam_x"]
+    z = d * y_opt
+    residual = ca.mmax(ca.fabs(ca.mtimes(H_y, y_opt) + g_y + ca.mtimes((A * d).T, lam_a) + lam_x)) / \
+        (1 + ca.mmax(ca.fabs(g_y)))
+    u_path = u_prev + ca.mtimes(L, z)
+    violation = ca.mmax(ca.vertcat(ca.mmax(u_path) - u_hi, u_lo - ca.mmin(u_path), ca.mmax(ca.fabs(z[1:]) - du_max)
+                                   if moves > 1 else -ca.inf, z[0] - du0_hi, du0_lo - z[0]))
+    scale = 1 + ca.fmin(ca.fmax(ca.fabs(u_lo), ca.fabs(u_hi)), du_max)
+    finite = ca.logic_and(ca.fabs(residual) < ca.inf, ca.mmax(ca.fabs(z)) < ca.inf)
+    accepted = ca.logic_and(finite, ca.logic_and(residual <= ACCEPT_TOLERANCE, violation <= ACCEPT_TOLERANCE * scale))
+    return ca.Function(f"mpc_qp_step_N{horizon}_M{moves}",
+                       [F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm],
+                       [z, accepted, residual, violation],
+                       ["F", "G", "target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi", "w_e", "w_u",
+                        "w_du", "warm"], ["z", "accepted", "residual", "violation"])
+
+
+@functools.lru_cache(maxsize=None)
+def prediction_matrices(na: int, nb: int, horizon: int) -> ca.Function:
+    """``(y, dy window, du past, a, b) -> (F, G)``: ``y_hat(k+1..k+N) = F + G z`` (SX, exact)."""
+    z = ca.SX.sym("z", horizon)
+    y, dy_window, du_past = ca.SX.sym("y"), ca.SX.sym("dy_window", na), ca.SX.sym("du_past", nb - 1)
+    a, b = ca.SX.sym("a", na), ca.SX.sym("b", nb)
+    y_hat = _prediction(na, nb, horizon)(y, dy_window, du_past, a, b, z)
+    F = ca.substitute(y_hat, z, ca.DM.zeros(horizon))
+    return ca.Function("mpc_matrices", [y, dy_window, du_past, a, b], [F, ca.jacobian(y_hat, z)])
+
+
+@functools.lru_cache(maxsize=None)
+def mpc_law_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
     """``step(x, w, p) -> (u, x_next, diag)`` of MPC or MPC-PPC for ARX orders (na, nb).
 
     ``x`` (:func:`mpc_state_size`), ``w = [y(k), y_d(k), y_d(k+1)]``, ``p`` from
@@ -145,7 +240,7 @@ def mpc_law_function(na: int, nb: int, horizon: int, max_iter: int = 100) -> ca.
     and the fallback.
     """
     n_siso, n_p = state_size(na, nb), na + nb + len(PARAMETER_NAMES)
-    x = ca.MX.sym("x", n_siso + horizon)
+    x = ca.MX.sym("x", n_siso + moves)
     w = ca.MX.sym("w", len(INPUT_NAMES))
     p = ca.MX.sym("p", n_p + 5)
     x_siso, warm = x[:n_siso], x[n_siso:]
@@ -161,63 +256,23 @@ def mpc_law_function(na: int, nb: int, horizon: int, max_iter: int = 100) -> ca.
     E_star = diag[list(SISO_DIAGNOSTICS).index("E_star")]
     y_used = x_next_siso[2]
     dy = ca.if_else(started, y_used - y_prev, 0.0)
-    dy_window = ca.vertcat(dy, dy_past)
     target = ca.if_else(valid, w[2], y_used) - use_ppc * E_star
-
-    # The QP in z = du(k..k+N-1): y_hat = F + G z, u = u_prev + L z.
-    z = ca.SX.sym("z", horizon)
-    y_s, dyw_s, dup_s = ca.SX.sym("y"), ca.SX.sym("dyw", na), ca.SX.sym("dup", nb - 1)
-    a_s, b_s = ca.SX.sym("a", na), ca.SX.sym("b", nb)
-    y_hat = _prediction(na, nb, horizon)(y_s, dyw_s, dup_s, a_s, b_s, z)
-    G = ca.jacobian(y_hat, z)
-    F = ca.substitute(y_hat, z, ca.DM.zeros(horizon))
-    matrices = ca.Function("mpc_matrices", [y_s, dyw_s, dup_s, a_s, b_s], [F, G])
-    F_mx, G_mx = matrices(y_used, dy_window, du_past, a, b)
-    L = ca.DM(np.tril(np.ones((horizon, horizon))))
-    ones = ca.DM.ones(horizon)
-    H = 2 * (w_e * ca.mtimes(G_mx.T, G_mx) + w_u * ca.mtimes(L.T, L) + w_du * ca.DM.eye(horizon))
-    g = 2 * (w_e * ca.mtimes(G_mx.T, F_mx - target * ones) + w_u * ca.mtimes(L.T, u_prev * ones))
-    # u(k) = u_prev + du(k) is bounded through du(k)'s own bounds (the intersection of both): a
-    # constraint row with the same gradient as a variable bound makes the active set singular.
-    A = L[1:, :]
-    lbx = ca.vertcat(ca.fmax(-du_max, -u_max - u_prev), -du_max * ca.DM.ones(horizon - 1))
-    ubx = ca.vertcat(ca.fmin(du_max, u_max - u_prev), du_max * ca.DM.ones(horizon - 1))
-    rows = ca.DM.ones(horizon - 1)
-    # Scaled for qrqp, whose absolute tolerances misjudge badly scaled problems (it returned bound-
-    # violating points as solved on a 3-variable box QP): the variables to the bound on du (z = d y),
-    # the cost to unit largest Hessian entry.
-    d = ca.if_else(du_max < ca.inf, du_max, ca.if_else(u_max < ca.inf, u_max, 1.0))
-    H_y = H * d**2
-    c = ca.fmax(ca.mmax(ca.fabs(H_y)), 1e-300)
-    H_y, g_y = H_y / c, g * d / c
-    qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(horizon, horizon), "a": A.sparsity()},
-                  {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
-                   "error_on_fail": False})
-    warm_start = ca.vertcat(warm[1:], warm[horizon - 1]) if horizon > 1 else warm
-    solution = qp(h=H_y, g=g_y, a=A * d, lba=(-u_max - u_prev) * rows, uba=(u_max - u_prev) * rows,
-                  lbx=lbx / d, ubx=ubx / d, x0=warm_start / d)
-    y_opt, lam_a, lam_x = solution["x"], solution["lam_a"], solution["lam_x"]
-    z_opt = d * y_opt
-    residual = ca.mmax(ca.fabs(ca.mtimes(H_y, y_opt) + g_y + ca.mtimes((A * d).T, lam_a) + lam_x)) / \
-        (1 + ca.mmax(ca.fabs(g_y)))
-    u_path = u_prev + ca.mtimes(L, z_opt)
-    violation = ca.fmax(ca.mmax(ca.fabs(u_path)) - u_max, ca.mmax(ca.fabs(z_opt)) - du_max)
-    finite = ca.logic_and(ca.fabs(residual) < ca.inf, ca.mmax(ca.fabs(z_opt)) < ca.inf)
-    accepted = ca.logic_and(finite, ca.logic_and(residual <= ACCEPT_TOLERANCE,
-                                                 violation <= ACCEPT_TOLERANCE * (1 + ca.fmin(u_max, du_max))))
+    F, G = prediction_matrices(na, nb, horizon)(y_used, ca.vertcat(dy, dy_past), du_past, a, b)
+    z, accepted, residual, violation = qp_step_function(horizon, moves, max_iter)(
+        F, G, target, u_prev, -u_max, u_max, du_max, -du_max, du_max, w_e, w_u, w_du, warm)
     # The fallback: Eq. 24's increment, saturated to the same bounds.
     du_fallback = ca.fmin(ca.fmax(u_fallback - u_prev, -du_max), du_max)
     u_fb = ca.fmin(ca.fmax(u_prev + du_fallback, -u_max), u_max)
-    u = ca.if_else(valid, ca.if_else(accepted, u_prev + z_opt[0], u_fb), u_prev)
+    u = ca.if_else(valid, ca.if_else(accepted, u_prev + z[0], u_fb), u_prev)
     du = u - u_prev
-    solved = ca.if_else(accepted, z_opt, ca.DM.zeros(horizon))
+    solved = ca.if_else(accepted, z, ca.DM.zeros(moves))
     x_next = ca.vertcat(x_next_siso[0], x_next_siso[1], y_used, u, x_next_siso[4:4 + na - 1],
                         shift_history(du, du_past, nb - 1), ca.if_else(valid, solved, warm))
     diag_out = ca.vertcat(diag, ca.logic_and(valid, ca.logic_not(accepted)), residual, violation)
-    return ca.Function(f"mpc_na{na}_nb{nb}_N{horizon}", [x, w, p], [u, x_next, diag_out],
+    return ca.Function(f"mpc_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [u, x_next, diag_out],
                        ["x", "w", "p"], ["u", "x_next", "diag"])
 
 
-def initial_state(na: int, nb: int, params: SisoLawParameters, horizon: int, u0: float = 0.0) -> np.ndarray:
+def initial_state(na: int, nb: int, params: SisoLawParameters, moves: int, u0: float = 0.0) -> np.ndarray:
     """At rest before the first sample: the SISO law's initial state and a zero warm start."""
-    return np.concatenate([siso_initial_state(na, nb, params.funnel, u0), np.zeros(horizon)])
+    return np.concatenate([siso_initial_state(na, nb, params.funnel, u0), np.zeros(moves)])

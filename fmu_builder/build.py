@@ -199,6 +199,7 @@ def model_config_header(spec: FmuSpec, guid: str, functions: dict[str, ca.Functi
         f"#define MODEL_NU {nu}",
         f"#define MODEL_NP {np_}",
         f"#define MODEL_NY {ny}",
+        f"#define MODEL_NM {spec.memo_size()}",
         f"#define MODEL_SZ_ARG {sz['arg']}",
         f"#define MODEL_SZ_RES {sz['res']}",
         f"#define MODEL_SZ_IW {sz['iw']}",

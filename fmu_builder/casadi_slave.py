@@ -49,6 +49,7 @@ class CasadiSlave(Fmi2Slave):
             ca.Function.load(str(resources / f"{self.spec_name}_{role}.casadi"))
             for role in ("update", "output", "initial", "check"))
         nx, nu, np_, ny = spec["sizes"]
+        self.memo = spec["memo_size"] > 0
         self.x = np.zeros(nx)
         self.u = np.zeros(nu)
         self.p = np.zeros(np_)
@@ -117,7 +118,14 @@ class CasadiSlave(Fmi2Slave):
 
     def _outputs(self) -> np.ndarray:
         x = self.x if self.initialized else np.asarray(self._initial(self.p)).ravel()
-        return np.asarray(self._output(x, self.u, self.p)).ravel()
+        result = self._output(x, self.u, self.p)
+        return np.asarray(result[0] if self.memo else result).ravel()
+
+    def _next_state(self, x: np.ndarray) -> np.ndarray:
+        """One internal step; with a memo, the update takes the output evaluation's."""
+        if self.memo:
+            return np.asarray(self._update(x, self.u, self.p, self._output(x, self.u, self.p)[1])).ravel()
+        return np.asarray(self._update(x, self.u, self.p)).ravel()
 
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = start_time
@@ -161,7 +169,7 @@ class CasadiSlave(Fmi2Slave):
             return False
         x = self.x
         for _ in range(n):
-            x = np.asarray(self._update(x, self.u, self.p)).ravel()
+            x = self._next_state(x)
         if not np.all(np.isfinite(x)):
             self.log("doStep: the model state diverged", Fmi2Status.error)
             return False

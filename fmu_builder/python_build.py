@@ -59,6 +59,7 @@ def build_python_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
         "step_size_index": spec.step_size_index(),
         "check_messages": list(spec.checks()[1]),
         "sizes": list(spec.sizes()),
+        "memo_size": spec.memo_size(),
         "variables": [asdict(v) for v in spec.variables],
     }
     (work / f"{name}.json").write_text(json.dumps(table, indent=1), encoding="utf-8")

@@ -7,6 +7,12 @@ A model is a discrete-time system advanced by one internal step of fixed size
     y      = output(x, u, p)     outputs from the current state and inputs
     x0     = initial(p)          state at the end of initialization
 
+A model whose outputs and next state share an expensive part (an MPC solves one
+QP for both) hands it over instead of computing it twice: ``output(x, u, p) ->
+(y, m)`` and ``update(x, u, p, m) -> x_next``, where ``m`` (the *memo*) is any
+vector the update needs from the output evaluation of the same x, u, p. The
+wrappers evaluate the outputs before every internal step and pass ``m`` on.
+
 ``u`` are the FMU inputs, ``p`` its parameters (Integer parameters are stored
 as doubles in ``p``), ``y`` its outputs. Every FMU variable names one slot of
 ``u``, ``p`` or ``y``.
@@ -86,7 +92,9 @@ class FmuSpec:
     description : str
         One-line description.
     update, output, initial : casadi.Function
-        ``update(x, u, p) -> x_next``, ``output(x, u, p) -> y``, ``initial(p) -> x``.
+        ``update(x, u, p) -> x_next``, ``output(x, u, p) -> y``, ``initial(p) -> x``; or,
+        with a memo (module docstring), ``output(x, u, p) -> (y, m)`` and
+        ``update(x, u, p, m) -> x_next``.
     step_size : float
         Internal step (s); ``fmi2DoStep`` accepts whole multiples of it.
     exact_step : bool
@@ -136,8 +144,9 @@ class FmuSpec:
         if self.output_variability not in ("continuous", "discrete"):
             raise ValueError(f"output_variability {self.output_variability!r}: expected 'continuous' or 'discrete'")
         nx, nu, np_ = self.sizes()[:3]
-        _check_signature(self.update, [nx, nu, np_], [nx], "update")
-        _check_signature(self.output, [nx, nu, np_], [self.output.size1_out(0)], "output")
+        memo = [self.memo_size()] if self.output.n_out() == 2 else []
+        _check_signature(self.update, [nx, nu, np_] + memo, [nx], "update")
+        _check_signature(self.output, [nx, nu, np_], [self.output.size1_out(0)] + memo, "output")
         _check_signature(self.initial, [np_], [nx], "initial")
         if self.parameter_check is not None:
             _check_signature(self.parameter_check, [np_], [len(self.check_messages)], "parameter_check")
@@ -196,6 +205,21 @@ class FmuSpec:
             if v.causality == causality:
                 values[v.index] = v.start
         return values
+
+    def memo_size(self) -> int:
+        """Length of the memo the output evaluation hands to the update (0: none)."""
+        return self.output.size1_out(1) if self.output.n_out() == 2 else 0
+
+    def outputs(self, x, u, p):
+        """``y`` at x, u, p (numeric or symbolic), without the memo."""
+        result = self.output(x, u, p)
+        return result[0] if self.output.n_out() == 2 else result
+
+    def next_state(self, x, u, p):
+        """``x_next`` of one internal step at x, u, p (numeric or symbolic), the memo passed on."""
+        if self.output.n_out() == 2:
+            return self.update(x, u, p, self.output(x, u, p)[1])
+        return self.update(x, u, p)
 
     def sizes(self) -> tuple[int, int, int, int]:
         """(nx, nu, np, ny)."""

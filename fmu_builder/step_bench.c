@@ -30,9 +30,9 @@ int main(int argc, char **argv) {
     int i;
     static double x[MODEL_NX > 0 ? MODEL_NX : 1], x_next[MODEL_NX > 0 ? MODEL_NX : 1];
     static double u[MODEL_NU > 0 ? MODEL_NU : 1], p[MODEL_NP > 0 ? MODEL_NP : 1];
-    static double y[MODEL_NY > 0 ? MODEL_NY : 1];
-    static const double *arg[MODEL_SZ_ARG > 3 ? MODEL_SZ_ARG : 3];
-    static double *res[MODEL_SZ_RES > 1 ? MODEL_SZ_RES : 1];
+    static double y[MODEL_NY > 0 ? MODEL_NY : 1], memo[MODEL_NM > 0 ? MODEL_NM : 1];
+    static const double *arg[MODEL_SZ_ARG > 4 ? MODEL_SZ_ARG : 4];
+    static double *res[MODEL_SZ_RES > 2 ? MODEL_SZ_RES : 2];
     static long long iw[MODEL_SZ_IW > 0 ? MODEL_SZ_IW : 1];
     static double w[MODEL_SZ_W > 0 ? MODEL_SZ_W : 1];
     double *times = malloc((size_t)n * sizeof(double)), checksum = 0.0;
@@ -77,7 +77,9 @@ int main(int argc, char **argv) {
         arg[1] = u;
         arg[2] = p;
         res[0] = y;
+        res[1] = memo;
         MODEL_OUTPUT(arg, res, iw, w, 0);
+        arg[3] = memo;
         res[0] = x_next;
         MODEL_UPDATE(arg, res, iw, w, 0);
         memcpy(x, x_next, sizeof x);

@@ -21,20 +21,17 @@ from __future__ import annotations
 import os
 import platform
 import shutil
-import time
-
-import numpy as np
-
 import tempfile
+import time
 from pathlib import Path
 
-import casadi as ca
+import numpy as np
 
 from controller_fmu.controller import SisoController
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode, exo_law_function
 from controller_fmu.exo_laws import initial_state, parameter_vector
-from fmu_builder import build_fmu
+from fmu_builder import FmuSpec, build_fmu
 from fmu_builder.build import time_generated_step
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from controller_fmu.siso_laws import Law
@@ -114,16 +111,15 @@ def time_fmu_steps(fmu: Path, n_steps: int, parameters: dict[str, float] | None 
     return times
 
 
-def time_python_update(update: ca.Function, initial: ca.Function, p: np.ndarray, nu: int,
-                       internal_steps: int, n_steps: int) -> np.ndarray:
-    """Microseconds of each 1 ms step by calling the CasADi update from Python."""
-    x = np.asarray(initial(p)).ravel()
-    u = np.zeros(nu)
+def time_python_update(spec: FmuSpec, p: np.ndarray, internal_steps: int, n_steps: int) -> np.ndarray:
+    """Microseconds of each 1 ms step by calling the spec's CasADi update from Python."""
+    x = np.asarray(spec.initial(p)).ravel()
+    u = np.zeros(spec.sizes()[1])
     times = np.empty(n_steps)
     for k in range(n_steps):
         start = time.perf_counter_ns()
         for _ in range(internal_steps):
-            x = np.asarray(update(x, u, p)).ravel()
+            x = np.asarray(spec.next_state(x, u, p)).ravel()
         times[k] = (time.perf_counter_ns() - start) / 1000.0
     return times
 
@@ -138,8 +134,7 @@ def fmu_bench_lines(n_steps: int) -> list[str]:
             spec = make_spec()
             internal = round(COMMUNICATION_STEP / spec.step_size)
             starts = np.array(spec.start_values("parameter"))
-            rows = [("CasADi from Python", time_python_update(spec.update, spec.initial, starts, spec.sizes()[1],
-                                                             internal, n_steps))]
+            rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
             native = build_fmu(spec, work / "fmus", work / "build")
             rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps)))
             median_ns, max_ns = time_generated_step(work / "build", name, 20 * n_steps)

@@ -132,7 +132,7 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
         spec = components[name]
         # Without feedthrough the outputs ignore the inputs: evaluate them with zeros.
         u = input_vector(name) if spec.feedthrough else ca.SX.zeros(spec.sizes()[1])
-        outputs[name] = spec.output(states[name], u, parameters[name])
+        outputs[name] = spec.outputs(states[name], u, parameters[name])
     next_states = []
     for name, spec in components.items():
         # The internal step the FMU would take: its step-size parameter if it has one.
@@ -149,7 +149,7 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
             raise ValueError(f"{name}: macro step {macro_step} s is not {rule} its internal step {dt} s")
         x, u = states[name], input_vector(name)
         for _ in range(steps):
-            x = spec.update(x, u, parameters[name])
+            x = spec.next_state(x, u, parameters[name])
         next_states.append(x)
     x_all = ca.vertcat(*states.values())
     e_all = ca.vertcat(*e_symbols) if e_symbols else ca.SX(0, 1)

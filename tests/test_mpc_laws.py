@@ -18,8 +18,8 @@ from plant_fmu.arx import ArxPlant
 
 def closed_loop(params, mpc, nominal=PLANT, plant_model=PLANT, steps=400, max_iter=100):
     """MPC law on the ARX plant along the step: u and the diagnostics per sample."""
-    f = mpc_law_function(nominal.na, nominal.nb, mpc.horizon, max_iter)
-    p, x = parameter_vector(nominal, params, mpc), initial_state(nominal.na, nominal.nb, params, mpc.horizon)
+    f = mpc_law_function(nominal.na, nominal.nb, mpc.horizon, mpc.moves, max_iter)
+    p, x = parameter_vector(nominal, params, mpc), initial_state(nominal.na, nominal.nb, params, mpc.moves)
     plant, y_ref = ArxPlant(plant_model), step_reference()
     us, diags = [], []
     for k in range(steps):
