@@ -152,29 +152,40 @@ def _prediction(na: int, nb: int, horizon: int) -> ca.Function:
     return ca.Function("mpc_prediction", [y, dy_window, du_past, a, b, z], [ca.vertcat(*y_hat)])
 
 
+#: Inputs of the bounded MPC step (see :func:`qp_problem`), in order.
+QP_INPUTS = ("F", "G", "target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi", "w_e", "w_u", "w_du",
+             "warm")
+
+
+def _qp_symbols(horizon: int, moves: int) -> list[ca.MX]:
+    sizes = {"F": (horizon, 1), "G": (horizon, horizon), "warm": (moves, 1)}
+    return [ca.MX.sym(name, *sizes.get(name, (1, 1))) for name in QP_INPUTS]
+
+
+def solution_size(moves: int) -> int:
+    """Length of a raw QP solution: the scaled decisions (M), bound (M) and row (M-1) multipliers."""
+    return 3 * moves - 1
+
+
 @functools.lru_cache(maxsize=None)
-def qp_step_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """The bounded MPC step shared by the SISO and the exoskeleton laws.
+def qp_problem(horizon: int, moves: int) -> ca.Function:
+    """The bounded MPC step shared by the SISO and the exoskeleton laws, as a scaled QP.
 
     Decisions ``z = du(k..k+M-1)``, the first M = ``moves`` increments (the control horizon);
-    u is held after them, over the rest of the N = ``horizon`` predicted samples.
-    ``qp_step(F, G, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm)
-    -> (z, accepted, residual, violation)`` minimises
-    ``w_e |F + G z - target|^2 + w_u |u_prev + L z|^2 + w_du |z|^2`` over the N samples (``G``
-    given for N increments, ``L`` the running sum: ``u(k+j-1) = u_prev + z_1 + ... + z_j``)
-    subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
-    ``du0_lo <= z_1 <= du0_hi``. ``warm`` is the previous solution (shifted here).
-    ``accepted`` is 1 if the solution is finite and meets the bounds and the KKT stationarity
-    condition to :data:`ACCEPT_TOLERANCE`; ``z`` is then the minimiser.
+    u is held after them, over the rest of the N = ``horizon`` predicted samples. The step
+    minimises ``w_e |F + G z - target|^2 + w_u |u_prev + L z|^2 + w_du |z|^2`` over the N
+    samples (``G`` given for N increments, ``L`` the running sum: ``u(k+j-1) = u_prev + z_1 +
+    ... + z_j``) subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
+    ``du0_lo <= z_1 <= du0_hi``; ``warm`` is the previous solution (shifted here).
+
+    ``qp_problem(*QP_INPUTS) -> (h, g, a, lba, uba, lbx, ubx, x0, d)``: qrqp's data in the
+    scaled variables ``z / d``.
     """
     if not 1 <= moves <= horizon:
         raise ValueError(f"moves = {moves}: expected 1 <= moves <= horizon = {horizon}")
-    F, G_full = ca.MX.sym("F", horizon), ca.MX.sym("G", horizon, horizon)
+    symbols = _qp_symbols(horizon, moves)
+    F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm = symbols
     G = G_full[:, :moves]
-    target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du = (
-        ca.MX.sym(name) for name in ("target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi",
-                                     "w_e", "w_u", "w_du"))
-    warm = ca.MX.sym("warm", moves)
     L = ca.DM(np.tril(np.ones((horizon, moves))))
     ones = ca.DM.ones(horizon)
     H = 2 * (w_e * ca.mtimes(G.T, G) + w_u * ca.mtimes(L.T, L) + w_du * ca.DM.eye(moves))
@@ -193,30 +204,52 @@ def qp_step_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
     d = ca.if_else(du_max < ca.inf, du_max, ca.if_else(half_range < ca.inf, half_range, 1.0))
     H_y = H * d**2
     c = ca.fmax(ca.mmax(ca.fabs(H_y)), 1e-300)
-    H_y, g_y = H_y / c, g * d / c
-    qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": A.sparsity()},
-                  {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
-                   "error_on_fail": False})
     # The previous solution shifted by one sample, moved into this sample's bounds. (Its multipliers as
     # qrqp's starting active set made more of qrqp's failures, not fewer.)
     x0 = ca.fmin(ca.fmax(ca.vertcat(warm[1:], warm[moves - 1]) if moves > 1 else warm, lbx), ubx)
-    solution = qp(h=H_y, g=g_y, a=A * d, lba=(u_lo - u_prev) * rows, uba=(u_hi - u_prev) * rows,
-                  lbx=lbx / d, ubx=ubx / d, x0=x0 / d)
-    y_opt, lam_a, lam_x = solution["x"], solution["lam_a"], solution["lam_x"]
+    return ca.Function(f"mpc_qp_problem_N{horizon}_M{moves}", symbols,
+                       [H_y / c, g * d / c, A * d, (u_lo - u_prev) * rows, (u_hi - u_prev) * rows, lbx / d, ubx / d,
+                        x0 / d, d], list(QP_INPUTS), ["h", "g", "a", "lba", "uba", "lbx", "ubx", "x0", "d"])
+
+
+@functools.lru_cache(maxsize=None)
+def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
+    """``qp_solve(*QP_INPUTS) -> s``: qrqp on :func:`qp_problem`, capped at ``max_iter`` iterations;
+    ``s`` the raw solution (:func:`solution_size`). qrqp's own verdict is not used: the generated C
+    of a failed solve returns an error code (the FMU wrappers then leave NaN in ``s``), and
+    :func:`qp_result_function` judges the solution itself."""
+    symbols = _qp_symbols(horizon, moves)
+    h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
+    qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
+                  {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
+                   "error_on_fail": False})
+    solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+    return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
+                       [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
+
+
+@functools.lru_cache(maxsize=None)
+def qp_result_function(horizon: int, moves: int) -> ca.Function:
+    """``qp_result(*QP_INPUTS, s) -> (z, accepted, residual, violation)``.
+
+    ``accepted`` is 1 if ``s`` is finite and meets the bounds and the KKT stationarity condition
+    of :func:`qp_problem` to :data:`ACCEPT_TOLERANCE`; ``z`` (the increments) is then the minimiser.
+    """
+    symbols = _qp_symbols(horizon, moves)
+    s = ca.MX.sym("s", solution_size(moves))
+    F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm = symbols
+    h, g, a, _, _, _, _, _, d = qp_problem(horizon, moves)(*symbols)
+    y_opt, lam_x, lam_a = s[:moves], s[moves:2 * moves], s[2 * moves:]
     z = d * y_opt
-    residual = ca.mmax(ca.fabs(ca.mtimes(H_y, y_opt) + g_y + ca.mtimes((A * d).T, lam_a) + lam_x)) / \
-        (1 + ca.mmax(ca.fabs(g_y)))
-    u_path = u_prev + ca.mtimes(L, z)
+    residual = ca.mmax(ca.fabs(ca.mtimes(h, y_opt) + g + ca.mtimes(a.T, lam_a) + lam_x)) / (1 + ca.mmax(ca.fabs(g)))
+    u_path = u_prev + ca.cumsum(z)
     violation = ca.mmax(ca.vertcat(ca.mmax(u_path) - u_hi, u_lo - ca.mmin(u_path), ca.mmax(ca.fabs(z[1:]) - du_max)
                                    if moves > 1 else -ca.inf, z[0] - du0_hi, du0_lo - z[0]))
     scale = 1 + ca.fmin(ca.fmax(ca.fabs(u_lo), ca.fabs(u_hi)), du_max)
-    finite = ca.logic_and(ca.fabs(residual) < ca.inf, ca.mmax(ca.fabs(z)) < ca.inf)
+    finite = ca.logic_and(ca.fabs(residual) < ca.inf, ca.mmax(ca.fabs(s)) < ca.inf)
     accepted = ca.logic_and(finite, ca.logic_and(residual <= ACCEPT_TOLERANCE, violation <= ACCEPT_TOLERANCE * scale))
-    return ca.Function(f"mpc_qp_step_N{horizon}_M{moves}",
-                       [F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm],
-                       [z, accepted, residual, violation],
-                       ["F", "G", "target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi", "w_e", "w_u",
-                        "w_du", "warm"], ["z", "accepted", "residual", "violation"])
+    return ca.Function(f"mpc_qp_result_N{horizon}_M{moves}", symbols + [s], [z, accepted, residual, violation],
+                       list(QP_INPUTS) + ["s"], ["z", "accepted", "residual", "violation"])
 
 
 @functools.lru_cache(maxsize=None)
@@ -230,26 +263,15 @@ def prediction_matrices(na: int, nb: int, horizon: int) -> ca.Function:
     return ca.Function("mpc_matrices", [y, dy_window, du_past, a, b], [F, ca.jacobian(y_hat, z)])
 
 
-@functools.lru_cache(maxsize=None)
-def mpc_law_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``step(x, w, p) -> (u, x_next, diag)`` of MPC or MPC-PPC for ARX orders (na, nb).
-
-    ``x`` (:func:`mpc_state_size`), ``w = [y(k), y_d(k), y_d(k+1)]``, ``p`` from
-    :func:`parameter_vector`; ``diag`` in the order of :data:`DIAGNOSTICS`. The SISO
-    OSAC-PPC law of the same orders supplies the funnel, E*(k+1), the measurement hold
-    and the fallback.
-    """
+def _qp_inputs(na: int, nb: int, horizon: int, x: ca.MX, w: ca.MX, p: ca.MX) -> tuple[list, dict]:
+    """The SISO MPC's QP inputs (in the order of :data:`QP_INPUTS`) and the OSAC-PPC pieces it uses."""
     n_siso, n_p = state_size(na, nb), na + nb + len(PARAMETER_NAMES)
-    x = ca.MX.sym("x", n_siso + moves)
-    w = ca.MX.sym("w", len(INPUT_NAMES))
-    p = ca.MX.sym("p", n_p + 5)
     x_siso, warm = x[:n_siso], x[n_siso:]
-    p_siso = p[:n_p]
     a, b = p[:na], p[na:na + nb]
     u_max = p[na + nb + PARAMETER_NAMES.index("u_max")]
     use_ppc, w_e, w_u, w_du, du_max = (p[n_p + i] for i in range(5))
     # The one-step-ahead law with PPC: funnel, E*, hold, histories and the fallback control.
-    u_fallback, x_next_siso, diag = law_function(Law.OSAC_PPC, na, nb)(x_siso, w, p_siso)
+    u_fallback, x_next_siso, diag = law_function(Law.OSAC_PPC, na, nb)(x_siso, w, p[:n_p])
     started, y_prev, u_prev = x_siso[1], x_siso[2], x_siso[3]
     dy_past, du_past = x_siso[4:4 + na - 1], x_siso[4 + na - 1:n_siso]
     valid = 1 - diag[list(SISO_DIAGNOSTICS).index("measurement_hold")]
@@ -258,18 +280,64 @@ def mpc_law_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) 
     dy = ca.if_else(started, y_used - y_prev, 0.0)
     target = ca.if_else(valid, w[2], y_used) - use_ppc * E_star
     F, G = prediction_matrices(na, nb, horizon)(y_used, ca.vertcat(dy, dy_past), du_past, a, b)
-    z, accepted, residual, violation = qp_step_function(horizon, moves, max_iter)(
-        F, G, target, u_prev, -u_max, u_max, du_max, -du_max, du_max, w_e, w_u, w_du, warm)
+    inputs = [F, G, target, u_prev, -u_max, u_max, du_max, -du_max, du_max, w_e, w_u, w_du, warm]
+    pieces = {"u_fallback": u_fallback, "x_next_siso": x_next_siso, "diag": diag, "valid": valid,
+              "u_prev": u_prev, "du_max": du_max, "u_max": u_max, "du_past": du_past, "y_used": y_used,
+              "warm": warm}
+    return inputs, pieces
+
+
+def _symbols(na: int, nb: int, moves: int) -> tuple[ca.MX, ca.MX, ca.MX]:
+    return (ca.MX.sym("x", mpc_state_size(na, nb, moves)), ca.MX.sym("w", len(INPUT_NAMES)),
+            ca.MX.sym("p", na + nb + len(PARAMETER_NAMES) + 5))
+
+
+@functools.lru_cache(maxsize=None)
+def mpc_solve_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
+    """``solve(x, w, p) -> s``: the QP of MPC(-PPC) at this sample, solved by qrqp (the expensive
+    stage; :func:`mpc_law_function` then judges and applies ``s``). Arguments as there."""
+    x, w, p = _symbols(na, nb, moves)
+    inputs, _ = _qp_inputs(na, nb, horizon, x, w, p)
+    s = qp_solve_function(horizon, moves, max_iter)(*inputs)
+    return ca.Function(f"mpc_solve_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [s], ["x", "w", "p"], ["s"])
+
+
+@functools.lru_cache(maxsize=None)
+def mpc_law_function(na: int, nb: int, horizon: int, moves: int) -> ca.Function:
+    """``step(x, w, p, s) -> (u, x_next, diag)`` of MPC or MPC-PPC for ARX orders (na, nb).
+
+    ``x`` (:func:`mpc_state_size`), ``w = [y(k), y_d(k), y_d(k+1)]``, ``p`` from
+    :func:`parameter_vector`, ``s`` from :func:`mpc_solve_function` at the same x, w, p;
+    ``diag`` in the order of :data:`DIAGNOSTICS`. The SISO OSAC-PPC law of the same orders
+    supplies the funnel, E*(k+1), the measurement hold and the fallback.
+    """
+    x, w, p = _symbols(na, nb, moves)
+    s = ca.MX.sym("s", solution_size(moves))
+    inputs, P = _qp_inputs(na, nb, horizon, x, w, p)
+    z, accepted, residual, violation = qp_result_function(horizon, moves)(*inputs, s)
+    u_prev, du_max, u_max, valid = P["u_prev"], P["du_max"], P["u_max"], P["valid"]
     # The fallback: Eq. 24's increment, saturated to the same bounds.
-    du_fallback = ca.fmin(ca.fmax(u_fallback - u_prev, -du_max), du_max)
+    du_fallback = ca.fmin(ca.fmax(P["u_fallback"] - u_prev, -du_max), du_max)
     u_fb = ca.fmin(ca.fmax(u_prev + du_fallback, -u_max), u_max)
     u = ca.if_else(valid, ca.if_else(accepted, u_prev + z[0], u_fb), u_prev)
     du = u - u_prev
     solved = ca.if_else(accepted, z, ca.DM.zeros(moves))
-    x_next = ca.vertcat(x_next_siso[0], x_next_siso[1], y_used, u, x_next_siso[4:4 + na - 1],
-                        shift_history(du, du_past, nb - 1), ca.if_else(valid, solved, warm))
-    diag_out = ca.vertcat(diag, ca.logic_and(valid, ca.logic_not(accepted)), residual, violation)
-    return ca.Function(f"mpc_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [u, x_next, diag_out],
+    x_next_siso = P["x_next_siso"]
+    x_next = ca.vertcat(x_next_siso[0], x_next_siso[1], P["y_used"], u, x_next_siso[4:4 + na - 1],
+                        shift_history(du, P["du_past"], nb - 1), ca.if_else(valid, solved, P["warm"]))
+    diag_out = ca.vertcat(P["diag"], ca.logic_and(valid, ca.logic_not(accepted)), residual, violation)
+    return ca.Function(f"mpc_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p, s], [u, x_next, diag_out],
+                       ["x", "w", "p", "s"], ["u", "x_next", "diag"])
+
+
+@functools.lru_cache(maxsize=None)
+def mpc_step_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
+    """``step(x, w, p) -> (u, x_next, diag)``: :func:`mpc_law_function` on :func:`mpc_solve_function`'s
+    solution, one call for a Python loop."""
+    x, w, p = _symbols(na, nb, moves)
+    s = mpc_solve_function(na, nb, horizon, moves, max_iter)(x, w, p)
+    u, x_next, diag = mpc_law_function(na, nb, horizon, moves)(x, w, p, s)
+    return ca.Function(f"mpc_step_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [u, x_next, diag],
                        ["x", "w", "p"], ["u", "x_next", "diag"])
 
 

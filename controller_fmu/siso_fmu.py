@@ -1,19 +1,25 @@
 """``PPCSisoController.fmu``: the SISO law family for a user's own plant.
 
 One binary serves every law and every ARX order 1..4: the four law functions
-of :mod:`controller_fmu.siso_laws` are built at order 4, the coefficients
-above ``na``, ``nb`` are masked to zero, and the Integer parameter ``law``
-selects the law's outputs and next state. Timing: outputs
+of :mod:`controller_fmu.siso_laws` and the MPC-PPC law of
+:mod:`controller_fmu.mpc_laws` are built at order 4, the coefficients above
+``na``, ``nb`` are masked to zero, and the Integer parameter ``law`` selects the
+law's outputs and next state (the QP is solved only under law 4, once per sample:
+the output evaluation hands its next state to the update). The MPC's horizon N and
+control horizon M are fixed when the FMU is built (:func:`siso_fmu_spec`). Timing: outputs
 are computed from the inputs of t_k and the current state when read (direct
 feedthrough, declared); ``fmi2DoStep(t_k, h)`` commits the state; ``h`` must
 equal the parameter ``T``.
 
 Variables: parameters ``law`` (0 OSAC, 1 OSAC_PPC, 2 IMPROVED_OSAC_PPC,
-3 NGUYEN2017), ``na``, ``nb``, ``a[1..4]``, ``b[1..4]`` (Eq. 1-2 convention),
+3 NGUYEN2017, 4 MPC_PPC), ``na``, ``nb``, ``a[1..4]``, ``b[1..4]`` (Eq. 1-2 convention),
 ``T``, ``ppc_q``, ``kappa``, ``rho_0``, ``rho_inf``, ``chi_upper_0``,
-``chi_lower_0``, ``lambda``, ``u_max``; inputs ``y_ref`` (y_d(k)),
+``chi_lower_0``, ``lambda``, ``u_max``, and for law 4 ``mpc_horizon``,
+``mpc_moves`` (fixed at build), ``mpc_weight_error``, ``mpc_weight_input``,
+``mpc_weight_increment``, ``du_max``; inputs ``y_ref`` (y_d(k)),
 ``y_ref_next`` (y_d(k+1)), ``y``; outputs ``u``, ``e``, ``rho``,
-``bound_upper``, ``bound_lower``, ``outside_funnel``, ``measurement_hold``.
+``bound_upper``, ``bound_lower``, ``outside_funnel``, ``measurement_hold``,
+``qp_fallback``.
 Nguyen's transformed-error constants are fixed at a = 1, b = 2 here.
 """
 
@@ -27,15 +33,20 @@ from fmu_builder import FmuSpec, FmuVariable
 
 from plant_fmu.arx import ArxModel
 
-from .siso_laws import DIAGNOSTICS, Law, SisoLawParameters, law_function, state_size
+from .mpc_laws import DIAGNOSTICS, MpcParameters, mpc_law_function, mpc_solve_function, solution_size
+from .siso_laws import DIAGNOSTICS as SISO_DIAGNOSTICS
+from .siso_laws import Law, SisoLawParameters, law_function, state_size
 
 ORDER = 4  #: largest ARX order the FMU takes
-NO_LIMIT = 1e30  #: u_max start value: no saturation in practice (the FMI start must be finite)
+NO_LIMIT = 1e30  #: u_max, du_max start value: no bound in practice (the FMI start must be finite)
+MPC_PPC = 4  #: the ``law`` value of MPC-PPC
+#: The MPC the FMU is built with unless told otherwise: N = 10, M = 3, qrqp capped at 100 iterations.
+FMU_MPC = MpcParameters(horizon=10, moves=3, max_iter=100)
 
 _PARAMETERS = (
     # name, description, unit, start, type, minimum, maximum
-    ("law", "0 OSAC (Eq. 25), 1 OSAC-PPC (Eq. 24), 2 improved OSAC-PPC (Eq. 28), 3 Nguyen 2017 (reconstruction)",
-     "", 1, "Integer", 0, 3),
+    ("law", "0 OSAC (Eq. 25), 1 OSAC-PPC (Eq. 24), 2 improved OSAC-PPC (Eq. 28), 3 Nguyen 2017 (reconstruction), "
+     "4 MPC-PPC (MPC linear part, Remark 1)", "", 1, "Integer", 0, MPC_PPC),
     ("na", "order of A(z^-1) = 1 + a_1 z^-1 + ...", "", 2, "Integer", 1, ORDER),
     ("nb", "order of B(z^-1) = b_1 z^-1 + ...", "", 2, "Integer", 1, ORDER),
 ) + tuple(
@@ -55,7 +66,27 @@ _PARAMETERS = (
     ("lambda", "penalty on the control increment (Eq. 28); law 2 only, else 0", "", 0.0, "Real", None, None),
     ("u_max", f"saturation |u| <= u_max, kept as u(k-1) (anti-windup); {NO_LIMIT:g} = none", "", NO_LIMIT,
      "Real", None, None),
+    ("mpc_weight_error", "law 4: weight w_e on the predicted error, > 0, in 1/(unit of y)^2", "", 1.0, "Real",
+     None, None),
+    ("mpc_weight_input", "law 4: weight w_u on u, >= 0, in 1/(unit of u)^2", "", 0.0, "Real", None, None),
+    ("mpc_weight_increment", "law 4: weight w_du on u(k) - u(k-1), >= 0, in 1/(unit of u)^2", "", 0.0, "Real",
+     None, None),
+    ("du_max", f"law 4: bound |u(k) - u(k-1)| <= du_max per sample; {NO_LIMIT:g} = none", "", NO_LIMIT, "Real",
+     None, None),
 )
+
+
+def _parameter_rows(mpc: MpcParameters | None) -> tuple:
+    """The parameter table; with the MPC, its horizons (fixed at build: minimum = maximum = the value)."""
+    if mpc is None:
+        law = _PARAMETERS[0][:-1] + (int(Law.NGUYEN2017),)
+        return (law,) + _PARAMETERS[1:-4]
+    return _PARAMETERS + (
+        ("mpc_horizon", "law 4: prediction horizon N (samples), fixed when the FMU is built", "", mpc.horizon,
+         "Integer", mpc.horizon, mpc.horizon),
+        ("mpc_moves", "law 4: control horizon M, decided increments (samples), fixed when the FMU is built", "",
+         mpc.moves, "Integer", mpc.moves, mpc.moves),
+    )
 
 _CHECKS = (
     ("T", lambda P: P["T"] <= 0, "T: expected T > 0 (s)"),
@@ -73,6 +104,13 @@ _CHECKS = (
      "b[1]: the one-step-ahead laws divide by b_1; expected b[1] != 0, or law 2 with lambda > 0"),
     ("u_max", lambda P: P["u_max"] <= 0, "u_max: expected u_max > 0"),
 )
+_MPC_CHECKS = (
+    ("mpc_weight_error", lambda P: P["mpc_weight_error"] <= 0, "mpc_weight_error: expected mpc_weight_error > 0"),
+    ("mpc_weight_input", lambda P: P["mpc_weight_input"] < 0, "mpc_weight_input: expected mpc_weight_input >= 0"),
+    ("mpc_weight_increment", lambda P: P["mpc_weight_increment"] < 0,
+     "mpc_weight_increment: expected mpc_weight_increment >= 0"),
+    ("du_max", lambda P: P["du_max"] <= 0, "du_max: expected du_max > 0"),
+)
 
 #: Inputs of the FMU, in order, and where each goes in the law's w = [y, y_ref, y_ref_next].
 INPUTS = (("y_ref", "reference y_d(k) at the communication point t_k", 1),
@@ -86,13 +124,17 @@ OUTPUTS = (("u", "control u(k), from the inputs of t_k and the state (direct fee
            ("bound_lower", "lower funnel bound -chi_lower rho_k", "bound_lower"),
            ("outside_funnel", "1 if e left the funnel: the law then aims at its centre line", "outside_funnel"),
            ("measurement_hold", "1 if an input was NaN or infinite: the law held u(k-1)", "measurement_hold"))
+QP_FALLBACK_OUTPUT = ("qp_fallback", "law 4: 1 if the QP solution was rejected and u is Eq. 24's increment "
+                      "saturated to the bounds (also logged as a warning)", "qp_fallback")
 
 
-def fmu_parameters(model: ArxModel, params: SisoLawParameters) -> dict[str, float]:
-    """The FMU parameter values that run ``params`` on the nominal ``model`` (orders up to 4).
+def fmu_parameters(model: ArxModel, params: SisoLawParameters,
+                   mpc: MpcParameters | None = None) -> dict[str, float]:
+    """The FMU parameter values that run ``params`` on the nominal ``model`` (orders up to 4);
+    with ``mpc``, law 4 (MPC-PPC) with ``params``' funnel, reaching law and u_max.
 
     Raises ValueError for what the FMU cannot express: orders above 4, Nguyen's
-    transformed-error constants other than 1, 2.
+    transformed-error constants other than 1, 2, an MPC without the PPC part.
     """
     if model.na > ORDER or model.nb > ORDER:
         raise ValueError(f"orders na = {model.na}, nb = {model.nb}: the FMU takes 1..{ORDER}")
@@ -106,10 +148,17 @@ def fmu_parameters(model: ArxModel, params: SisoLawParameters) -> dict[str, floa
     for i in range(ORDER):
         values[f"a[{i + 1}]"] = model.a[i] if i < model.na else 0.0
         values[f"b[{i + 1}]"] = model.b[i] if i < model.nb else 0.0
+    if mpc is not None:
+        if not mpc.ppc:
+            raise ValueError("mpc.ppc = False: the FMU's law 4 is MPC-PPC; expected ppc = True")
+        values.update({"law": MPC_PPC, "mpc_horizon": mpc.horizon, "mpc_moves": mpc.moves,
+                       "mpc_weight_error": mpc.weight_error, "mpc_weight_input": mpc.weight_input,
+                       "mpc_weight_increment": mpc.weight_increment,
+                       "du_max": mpc.du_max if mpc.du_max < NO_LIMIT else NO_LIMIT})
     return values
 
 
-def _law_parameter_vector(law: Law, P: dict) -> ca.SX:
+def _law_parameter_vector(law: Law, P: dict):
     """The ``p`` of :func:`~controller_fmu.siso_laws.law_function` at order 4, coefficients masked."""
     a = [ca.if_else(i <= P["na"], P[f"a[{i}]"], 0.0) for i in range(1, ORDER + 1)]
     b = [ca.if_else(j <= P["nb"], P[f"b[{j}]"], 0.0) for j in range(1, ORDER + 1)]
@@ -119,50 +168,84 @@ def _law_parameter_vector(law: Law, P: dict) -> ca.SX:
 
 
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
-def siso_fmu_spec() -> FmuSpec:
-    """The FMU specification of ``PPCSisoController``."""
-    names = [row[0] for row in _PARAMETERS]
-    p = ca.SX.sym("p", len(names))
+def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
+    """The FMU specification of ``PPCSisoController``, law 4 built with ``mpc``'s horizon N, control
+    horizon M and iteration cap (its weights and bound are only the start values).
+
+    ``mpc = None`` leaves law 4 out: laws 0-3 alone, in CasADi SX, which the loop analysis of
+    :mod:`orchestration.stability` differentiates (a QP solution has no derivatives in CasADi).
+    """
+    rows = _parameter_rows(mpc)
+    names = [row[0] for row in rows]
+    sym = ca.SX if mpc is None else ca.MX
+    p = sym.sym("p", len(names))
     P = dict(zip(names, ca.vertsplit(p)))
-    x = ca.SX.sym("x", state_size(ORDER, ORDER))
-    inputs = ca.SX.sym("inputs", len(INPUTS))
-    w = ca.SX.zeros(3)
-    for k, (_, _, slot) in enumerate(INPUTS):
-        w[slot] = inputs[k]
-    results = {law: law_function(law, ORDER, ORDER)(x, w, _law_parameter_vector(law, P)) for law in Law}
+    n_siso = state_size(ORDER, ORDER)
+    x = sym.sym("x", n_siso + (0 if mpc is None else mpc.moves))
+    inputs = sym.sym("inputs", len(INPUTS))
+    w = ca.vertcat(*[inputs[k] for k in sorted(range(len(INPUTS)), key=lambda k: INPUTS[k][2])])
+    n_extra = len(DIAGNOSTICS) - len(SISO_DIAGNOSTICS)
+    results = {}
+    for law in Law:
+        u, x_next, diag = law_function(law, ORDER, ORDER)(x[:n_siso], w, _law_parameter_vector(law, P))
+        # A one-step-ahead law leaves the MPC's warm start as it is and reports no QP.
+        results[int(law)] = (u, ca.vertcat(x_next, x[n_siso:]), ca.vertcat(diag, sym.zeros(n_extra)))
+    if mpc is not None:
+        p_mpc = ca.vertcat(_law_parameter_vector(Law.OSAC_PPC, P), 1.0, P["mpc_weight_error"],
+                           P["mpc_weight_input"], P["mpc_weight_increment"], P["du_max"])
+        is_mpc = P["law"] == MPC_PPC
+        # The solve stage: the QP, solved only when law 4 is selected (short-circuited).
+        n_s = solution_size(mpc.moves)
+        s = ca.if_else(is_mpc, mpc_solve_function(ORDER, ORDER, mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_mpc),
+                       ca.MX.zeros(n_s), True)
+        solve = ca.Function("siso_solve", [x, inputs, p], [s])
+        s_in = ca.MX.sym("s", n_s)
+        u_4, x_next_4, diag_4 = mpc_law_function(ORDER, ORDER, mpc.horizon, mpc.moves)(x, w, p_mpc, s_in)
+        # Its funnel diagnostics are those of OSAC-PPC, the law it builds on.
+        siso_diag = results[int(Law.OSAC_PPC)][2][:len(SISO_DIAGNOSTICS)]
+        results[MPC_PPC] = (u_4, x_next_4, ca.vertcat(siso_diag, diag_4[-n_extra:]))
 
     def selected(index: int):
-        value = results[Law.OSAC][index]
-        for law in tuple(Law)[1:]:
-            value = ca.if_else(P["law"] == int(law), results[law][index], value)
+        value = results[int(Law.OSAC)][index]
+        for law, result in results.items():
+            if law != int(Law.OSAC):
+                value = ca.if_else(P["law"] == law, result[index], value)
         return value
 
     u, x_next, diag = selected(0), selected(1), selected(2)
+    outputs = OUTPUTS + (() if mpc is None else (QP_FALLBACK_OUTPUT,))
     diag_index = {name: i for i, name in enumerate(DIAGNOSTICS)}
-    y = ca.vertcat(*[u if source is None else diag[diag_index[source]] for _, _, source in OUTPUTS])
-    x0 = ca.vertcat(P["rho_0"], ca.DM.zeros(state_size(ORDER, ORDER) - 1))
-    violated = ca.vertcat(*[condition(P) for _, condition, _ in _CHECKS])
+    y = ca.vertcat(*[u if source is None else diag[diag_index[source]] for _, _, source in outputs])
+    x0 = ca.vertcat(P["rho_0"], sym.zeros(x.numel() - 1))
+    checks = _CHECKS + (() if mpc is None else _MPC_CHECKS)
+    violated = ca.vertcat(*[condition(P) for _, condition, _ in checks])
 
     variables = []
-    for index, (name, description, unit, start, type_, minimum, maximum) in enumerate(_PARAMETERS):
+    for index, (name, description, unit, start, type_, minimum, maximum) in enumerate(rows):
         bounds = {} if minimum is None else {"minimum": minimum, "maximum": maximum}
         variables.append(FmuVariable(name, "parameter", index, description, unit=unit, start=start,
                                      type=type_, **bounds))
     for index, (name, description, _) in enumerate(INPUTS):
         variables.append(FmuVariable(name, "input", index, description))
-    for index, (name, description, _) in enumerate(OUTPUTS):
+    for index, (name, description, _) in enumerate(outputs):
         variables.append(FmuVariable(name, "output", index, description))
+    arguments = [x, inputs, p] + ([] if mpc is None else [s_in])
+    output = ca.Function("siso_output", arguments, [y])
+    update = ca.Function("siso_update", arguments, [x_next])
     return FmuSpec(
         model_name="PPCSisoController",
-        description="Prescribed-performance sliding-mode laws for an ARX plant (Zhang et al. 2025, Eq. 24-28)",
-        update=ca.Function("siso_update", [x, inputs, p], [x_next]),
-        output=ca.Function("siso_output", [x, inputs, p], [y]),
+        description="Prescribed-performance sliding-mode laws for an ARX plant (Zhang et al. 2025, Eq. 24-28), "
+                    "and MPC-PPC",
+        update=update, output=output,
         initial=ca.Function("siso_initial", [p], [x0]),
         step_size=1e-3, step_size_parameter="T", exact_step=True, feedthrough=True,
         output_variability="discrete", variables=tuple(variables),
         parameter_check=ca.Function("siso_check", [p], [violated]),
-        check_messages=tuple(message for _, _, message in _CHECKS),
+        check_messages=tuple(message for _, _, message in checks),
         documentation=_DOCUMENTATION,
+        solve=None if mpc is None else solve,
+        warning_outputs=() if mpc is None else (("qp_fallback", "the QP solution of law 4 was rejected: "
+                                                 "Eq. 24's increment, saturated to the bounds, was applied"),),
     )
 
 

@@ -114,10 +114,10 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
 def model_guid(spec: FmuSpec) -> str:
     """A GUID that changes whenever anything of the spec changes (functions, variables, timing, names)."""
     digest = hashlib.sha256()
-    for function in (spec.update, spec.output, spec.initial, spec.checks()[0]):
+    for function in (spec.update, spec.output, spec.initial, spec.checks()[0], spec.solve_stage()):
         digest.update(function.serialize().encode())
     for name in ("model_name", "description", "step_size", "exact_step", "feedthrough", "output_variability",
-                 "variables", "documentation", "step_size_parameter", "check_messages"):
+                 "variables", "documentation", "step_size_parameter", "check_messages", "warning_outputs"):
         digest.update(repr(getattr(spec, name)).encode())
     h = digest.hexdigest()
     return f"{{{h[:8]}-{h[8:12]}-{h[12:16]}-{h[16:20]}-{h[20:32]}}}"
@@ -139,10 +139,11 @@ def generate_model_functions(spec: FmuSpec, folder: Path) -> tuple[dict[str, ca.
     """Write ``folder/<model>_functions.c``, the CasADi C of the spec's functions under model-unique names.
 
     The same file serves the FMU and the exported C library. Returns the renamed
-    functions by role (update, output, initial, check) and the check messages.
+    functions by role (update, output, initial, check, solve) and the check messages.
     """
     check, messages = spec.checks()
-    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": check}
+    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": check,
+             "solve": spec.solve_stage()}
     functions = {role: _renamed(function, f"{spec.model_name}_{role}") for role, function in roles.items()}
     _generate_casadi_code(functions.values(), Path(folder) / model_source_name(spec.model_name))
     return functions, messages
@@ -199,7 +200,7 @@ def model_config_header(spec: FmuSpec, guid: str, functions: dict[str, ca.Functi
         f"#define MODEL_NU {nu}",
         f"#define MODEL_NP {np_}",
         f"#define MODEL_NY {ny}",
-        f"#define MODEL_NM {spec.memo_size()}",
+        f"#define MODEL_NS {spec.solution_size()}",
         f"#define MODEL_SZ_ARG {sz['arg']}",
         f"#define MODEL_SZ_RES {sz['res']}",
         f"#define MODEL_SZ_IW {sz['iw']}",
@@ -209,6 +210,9 @@ def model_config_header(spec: FmuSpec, guid: str, functions: dict[str, ca.Functi
         f"#define MODEL_STEP_PARAMETER {spec.step_size_index()}",
         f"#define MODEL_N_CHECKS {len(messages)}",
         table("char *const", "CHECK_MESSAGE", [c_string(m) for m in messages]),
+        f"#define MODEL_N_WARNINGS {len(spec.warning_outputs)}",
+        table("int", "WARNING_SLOT", [str(slot) for slot, _ in spec.warning_slots()] or ["0"]),
+        table("char *const", "WARNING_MESSAGE", [c_string(m) for _, m in spec.warning_slots()] or ['""']),
         f"#define MODEL_N_VARS {len(variables)}",
         table("int", "VAR_KIND", [str(_KIND[v.causality]) for v in variables]),
         table("int", "VAR_INDEX", [str(v.index) for v in variables]),

@@ -45,11 +45,12 @@ class CasadiSlave(Fmi2Slave):
         self.table = spec["variables"]
         self.step_size_index = spec["step_size_index"]
         self.check_messages = spec["check_messages"]
-        self._update, self._output, self._initial, self._check = (
+        self._update, self._output, self._initial, self._check, self._solve = (
             ca.Function.load(str(resources / f"{self.spec_name}_{role}.casadi"))
-            for role in ("update", "output", "initial", "check"))
+            for role in ("update", "output", "initial", "check", "solve"))
         nx, nu, np_, ny = spec["sizes"]
-        self.memo = spec["memo_size"] > 0
+        self.staged = spec["solution_size"] > 0
+        self.warnings = [tuple(w) for w in spec["warning_slots"]]
         self.x = np.zeros(nx)
         self.u = np.zeros(nu)
         self.p = np.zeros(np_)
@@ -116,16 +117,15 @@ class CasadiSlave(Fmi2Slave):
             root.insert([child.tag for child in root].index("CoSimulation") + 1, units)
         return root
 
+    def _arguments(self, x: np.ndarray) -> list:
+        """The arguments of output and update at x: x, u, p and, with a solve stage, its result."""
+        if self.staged:
+            return [x, self.u, self.p, self._solve(x, self.u, self.p)]
+        return [x, self.u, self.p]
+
     def _outputs(self) -> np.ndarray:
         x = self.x if self.initialized else np.asarray(self._initial(self.p)).ravel()
-        result = self._output(x, self.u, self.p)
-        return np.asarray(result[0] if self.memo else result).ravel()
-
-    def _next_state(self, x: np.ndarray) -> np.ndarray:
-        """One internal step; with a memo, the update takes the output evaluation's."""
-        if self.memo:
-            return np.asarray(self._update(x, self.u, self.p, self._output(x, self.u, self.p)[1])).ravel()
-        return np.asarray(self._update(x, self.u, self.p)).ravel()
+        return np.asarray(self._output(*self._arguments(x))).ravel()
 
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = start_time
@@ -168,8 +168,14 @@ class CasadiSlave(Fmi2Slave):
             self.log("doStep: an input is not finite; the state is left as it was", Fmi2Status.error)
             return False
         x = self.x
-        for _ in range(n):
-            x = self._next_state(x)
+        for k in range(n):
+            arguments = self._arguments(x)
+            if self.warnings:
+                y = np.asarray(self._output(*arguments)).ravel()
+                for slot, message in self.warnings:
+                    if y[slot] != 0.0:
+                        self.log(f"t = {now + k * dt!r} s: {message}", Fmi2Status.warning)
+            x = np.asarray(self._update(*arguments)).ravel()
         if not np.all(np.isfinite(x)):
             self.log("doStep: the model state diverged", Fmi2Status.error)
             return False

@@ -7,11 +7,17 @@ A model is a discrete-time system advanced by one internal step of fixed size
     y      = output(x, u, p)     outputs from the current state and inputs
     x0     = initial(p)          state at the end of initialization
 
-A model whose outputs and next state share an expensive part (an MPC solves one
-QP for both) hands it over instead of computing it twice: ``output(x, u, p) ->
-(y, m)`` and ``update(x, u, p, m) -> x_next``, where ``m`` (the *memo*) is any
-vector the update needs from the output evaluation of the same x, u, p. The
-wrappers evaluate the outputs before every internal step and pass ``m`` on.
+A model whose outputs and next state share an expensive part that may fail (an
+MPC's QP) gives it as a fourth function, evaluated once per state and input::
+
+    s      = solve(x, u, p)      the shared part; its failure is the model's to handle
+    y      = output(x, u, p, s)
+    x_next = update(x, u, p, s)
+
+The wrappers ignore the return code of ``solve`` and fill ``s`` with NaN before
+calling it, so that a solver that gives up leaves NaN for the model to detect
+(CasADi's generated C of a failing QP solver returns an error code, which would
+otherwise stop every function that calls it).
 
 ``u`` are the FMU inputs, ``p`` its parameters (Integer parameters are stored
 as doubles in ``p``), ``y`` its outputs. Every FMU variable names one slot of
@@ -92,9 +98,8 @@ class FmuSpec:
     description : str
         One-line description.
     update, output, initial : casadi.Function
-        ``update(x, u, p) -> x_next``, ``output(x, u, p) -> y``, ``initial(p) -> x``; or,
-        with a memo (module docstring), ``output(x, u, p) -> (y, m)`` and
-        ``update(x, u, p, m) -> x_next``.
+        ``update(x, u, p) -> x_next``, ``output(x, u, p) -> y``, ``initial(p) -> x``; with
+        ``solve``, ``update`` and ``output`` take its result as a fourth argument.
     step_size : float
         Internal step (s); ``fmi2DoStep`` accepts whole multiples of it.
     exact_step : bool
@@ -119,6 +124,11 @@ class FmuSpec:
         parameters (``rho_0 >= rho_inf``, ``b_1 != 0`` unless ...).
     check_messages : tuple of str
         One message per entry of ``violated``: what is wrong and what is expected.
+    solve : casadi.Function or None
+        ``solve(x, u, p) -> s``, the shared stage of the module docstring.
+    warning_outputs : tuple of (str, str)
+        (output name, message): the FMU logs the message as a warning at every internal
+        step at which that output is nonzero (a controller's fallback, for instance).
     """
 
     model_name: str
@@ -135,6 +145,8 @@ class FmuSpec:
     step_size_parameter: str | None = None
     parameter_check: ca.Function | None = None
     check_messages: tuple[str, ...] = ()
+    warning_outputs: tuple[tuple[str, str], ...] = ()
+    solve: ca.Function | None = None
 
     def __post_init__(self) -> None:
         if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", self.model_name):
@@ -144,9 +156,11 @@ class FmuSpec:
         if self.output_variability not in ("continuous", "discrete"):
             raise ValueError(f"output_variability {self.output_variability!r}: expected 'continuous' or 'discrete'")
         nx, nu, np_ = self.sizes()[:3]
-        memo = [self.memo_size()] if self.output.n_out() == 2 else []
-        _check_signature(self.update, [nx, nu, np_] + memo, [nx], "update")
-        _check_signature(self.output, [nx, nu, np_], [self.output.size1_out(0)] + memo, "output")
+        solution = [self.solution_size()] if self.solve is not None else []
+        if self.solve is not None:
+            _check_signature(self.solve, [nx, nu, np_], solution, "solve")
+        _check_signature(self.update, [nx, nu, np_] + solution, [nx], "update")
+        _check_signature(self.output, [nx, nu, np_] + solution, [self.output.size1_out(0)], "output")
         _check_signature(self.initial, [np_], [nx], "initial")
         if self.parameter_check is not None:
             _check_signature(self.parameter_check, [np_], [len(self.check_messages)], "parameter_check")
@@ -160,6 +174,10 @@ class FmuSpec:
             if match[0].start != self.step_size:
                 raise ValueError(f"{self.model_name}: step_size {self.step_size!r} differs from the start "
                                  f"value {match[0].start!r} of {self.step_size_parameter}")
+        outputs = {v.name for v in self.variables if v.causality == "output"}
+        for name, _ in self.warning_outputs:
+            if name not in outputs:
+                raise ValueError(f"{self.model_name}: warning output {name!r} is not an output of the FMU")
         depends = any(self.output_dependencies())
         if depends != self.feedthrough:
             raise ValueError(f"{self.model_name}: feedthrough = {self.feedthrough}, but the output function "
@@ -191,6 +209,19 @@ class FmuSpec:
         p = ca.SX.sym("p", self.sizes()[2])
         return ca.Function("no_check", [p], [ca.SX(0.0)]), ("",)
 
+    def warning_slots(self) -> list[tuple[int, str]]:
+        """(slot in y, message) of each warning output."""
+        slots = {v.name: v.index for v in self.variables if v.causality == "output"}
+        return [(slots[name], message) for name, message in self.warning_outputs]
+
+    def solve_stage(self) -> ca.Function:
+        """``solve``, or one with an empty result for a model without the stage."""
+        if self.solve is not None:
+            return self.solve
+        nx, nu, np_ = self.sizes()[:3]
+        symbols = [ca.SX.sym(name, n) for name, n in (("x", nx), ("u", nu), ("p", np_))]
+        return ca.Function("no_solve", symbols, [ca.SX(0, 1)])
+
     def step_size_index(self) -> int:
         """Slot in p of the step-size parameter, or -1 for the fixed ``step_size``."""
         for v in self.variables:
@@ -206,19 +237,20 @@ class FmuSpec:
                 values[v.index] = v.start
         return values
 
-    def memo_size(self) -> int:
-        """Length of the memo the output evaluation hands to the update (0: none)."""
-        return self.output.size1_out(1) if self.output.n_out() == 2 else 0
+    def solution_size(self) -> int:
+        """Length of ``s``, the result of ``solve`` (0: no solve stage)."""
+        return self.solve.size1_out(0) if self.solve is not None else 0
 
     def outputs(self, x, u, p):
-        """``y`` at x, u, p (numeric or symbolic), without the memo."""
-        result = self.output(x, u, p)
-        return result[0] if self.output.n_out() == 2 else result
+        """``y`` at x, u, p (numeric or symbolic), through ``solve`` if there is one."""
+        if self.solve is not None:
+            return self.output(x, u, p, self.solve(x, u, p))
+        return self.output(x, u, p)
 
     def next_state(self, x, u, p):
-        """``x_next`` of one internal step at x, u, p (numeric or symbolic), the memo passed on."""
-        if self.output.n_out() == 2:
-            return self.update(x, u, p, self.output(x, u, p)[1])
+        """``x_next`` of one internal step at x, u, p (numeric or symbolic), through ``solve``."""
+        if self.solve is not None:
+            return self.update(x, u, p, self.solve(x, u, p))
         return self.update(x, u, p)
 
     def sizes(self) -> tuple[int, int, int, int]:

@@ -1,12 +1,13 @@
 /*
- * Timing harness for the generated C of one model: evaluates the outputs and
- * then the update (one internal step, what a sample costs) N times from the
+ * Timing harness for the generated C of one model: evaluates the solve stage,
+ * the outputs and then the update (one internal step, what a sample costs) N times from the
  * initial state, timing each, and prints the median and the maximum in
  * nanoseconds. Arguments: N; an input file ("-" for the start values), whose
  * rows of MODEL_NU numbers are used in turn, sample by sample, cyclically; then
  * pairs "slot value" that override parameters (slot in p). Hand-written;
  * compiled against the FMU's sources.
  */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -30,9 +31,9 @@ int main(int argc, char **argv) {
     int i;
     static double x[MODEL_NX > 0 ? MODEL_NX : 1], x_next[MODEL_NX > 0 ? MODEL_NX : 1];
     static double u[MODEL_NU > 0 ? MODEL_NU : 1], p[MODEL_NP > 0 ? MODEL_NP : 1];
-    static double y[MODEL_NY > 0 ? MODEL_NY : 1], memo[MODEL_NM > 0 ? MODEL_NM : 1];
+    static double y[MODEL_NY > 0 ? MODEL_NY : 1], solution[MODEL_NS > 0 ? MODEL_NS : 1];
     static const double *arg[MODEL_SZ_ARG > 4 ? MODEL_SZ_ARG : 4];
-    static double *res[MODEL_SZ_RES > 2 ? MODEL_SZ_RES : 2];
+    static double *res[MODEL_SZ_RES > 1 ? MODEL_SZ_RES : 1];
     static long long iw[MODEL_SZ_IW > 0 ? MODEL_SZ_IW : 1];
     static double w[MODEL_SZ_W > 0 ? MODEL_SZ_W : 1];
     double *times = malloc((size_t)n * sizeof(double)), checksum = 0.0;
@@ -76,10 +77,12 @@ int main(int argc, char **argv) {
         arg[0] = x;
         arg[1] = u;
         arg[2] = p;
+        res[0] = solution;
+        for (i = 0; i < MODEL_NS; i++) solution[i] = NAN;
+        (void)MODEL_SOLVE(arg, res, iw, w, 0);
+        arg[3] = solution; /* after the solve, which may use arg[3] as scratch */
         res[0] = y;
-        res[1] = memo;
         MODEL_OUTPUT(arg, res, iw, w, 0);
-        arg[3] = memo;
         res[0] = x_next;
         MODEL_UPDATE(arg, res, iw, w, 0);
         memcpy(x, x_next, sizeof x);

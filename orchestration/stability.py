@@ -57,7 +57,7 @@ def siso_loop_radius(nominal: ArxModel, plant: ArxModel, params: SisoLawParamete
     The funnel width, which converges on its own at the rate kappa, is left out
     (see :func:`~orchestration.coupled_system.loop_spectral_radius`).
     """
-    controller, arx = siso_fmu_spec(), arx_fmu_spec()
+    controller, arx = siso_fmu_spec(mpc=None), arx_fmu_spec()  # laws 0-3: the SX functions
     plant_values = {"na": plant.na, "nb": plant.nb}
     for i in range(MAX_ORDER):
         plant_values[f"a[{i + 1}]"] = plant.a[i] if i < plant.na else 0.0

@@ -15,10 +15,11 @@ from controller_fmu.exo_laws import ExoMode, exo_law_function, initial_state, pa
 from controller_fmu.siso_fmu import fmu_parameters, siso_fmu_spec
 from fmu_builder import build_fmu
 from fmu_builder.c_export import export_c_library
+from plant_fmu.arx import ArxPlant
 from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import TRUE_PLANT, parameter_vector as plant_vector
 from test_exo_fmu import REMEDY, gait_rows
-from test_siso_fmu import CASES, closed_loop_in_python
+from test_siso_fmu import CASES, MPC, MPC_CASE, closed_loop_in_python
 
 # What the core may take from outside: libm, nothing of libc (no malloc, free, printf, memcpy...).
 LIBM = {"exp", "log", "fmin", "fmax", "fabs", "sqrt", "sin", "cos", "tan", "tanh", "floor", "ceil", "pow",
@@ -49,6 +50,9 @@ int main(int argc, char **argv) {
         else if (name[0] == 'r') params.rho_0 = v;
         else if (name[0] == 'i') params.rho_inf = v;
         else if (name[0] == 'k') params.kappa = v;
+        else if (name[0] == 'u') params.u_max = v;
+        else if (name[0] == 'D') params.du_max = v;
+        else if (name[0] == 'W') params.mpc_weight_increment = v;
     }
     code = ppc_siso_init(&c, &params);
     if (code != 0) {
@@ -136,7 +140,10 @@ def library(libraries):
 
 def _foreign_symbols(obj, model, nm="nm"):
     undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
-    return {s for s in undefined if s != "U" and not s.startswith(f"{model}_")} - LIBM
+    # __aeabi_* are the ARM compiler's own run-time helpers (libgcc), e.g. __aeabi_d2lz for the double to
+    # 64-bit integer conversions of the QP solver's index arithmetic: part of the compiler, not a library.
+    return {s for s in undefined if s != "U" and not s.startswith(f"{model}_") and not s.startswith("__aeabi_")} \
+        - LIBM
 
 
 @pytest.mark.parametrize("model", list(LIBRARIES))
@@ -161,29 +168,37 @@ def test_same_generated_c_as_the_fmu(libraries, model, tmp_path):
     assert (libraries[model] / name).read_bytes() == fmu_source
 
 
-def _harness_arguments(law, params, nominal):
-    values = fmu_parameters(nominal, params)
+def _harness_arguments(law, params, nominal, mpc=None):
+    values = fmu_parameters(nominal, params, mpc)
     arguments = ["L", str(values["law"]), "q", repr(values["ppc_q"]), "l", repr(values["lambda"]),
-                 "r", repr(values["rho_0"]), "i", repr(values["rho_inf"]), "k", repr(values["kappa"])]
+                 "r", repr(values["rho_0"]), "i", repr(values["rho_inf"]), "k", repr(values["kappa"]),
+                 "u", repr(values["u_max"])]
+    if mpc is not None:
+        arguments += ["D", repr(values["du_max"]), "W", repr(values["mpc_weight_increment"])]
     for i in range(1, 5):
         arguments += [f"A{i}", repr(values[f"a[{i}]"]), f"B{i}", repr(values[f"b[{i}]"])]
     return arguments
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda c: c[0].name if isinstance(c, tuple) else "")
+@pytest.mark.parametrize("case", CASES + [MPC_CASE], ids=lambda c: getattr(c[0], "name", "MPC_PPC"))
 def test_exported_library_equals_python_along_a_closed_loop(library, case):
     """The Python closed loop's inputs replayed into the C library give the Python outputs."""
     law, params, nominal, plant_model, y_ref = case
-    expected = closed_loop_in_python(params, nominal, plant_model, y_ref)
-    # The measured y of each sample is what the plant gave; rebuild it from e = y_ref - y.
-    y = y_ref[:-1] - expected[:, 1]
+    mpc = MPC if case is MPC_CASE else None
+    expected = closed_loop_in_python(params, nominal, plant_model, y_ref, mpc)[:, :5]
+    # The measured y of each sample, exactly as the plant gave it: the plant replayed with the same u.
+    plant, y = ArxPlant(plant_model), []
+    for u in expected[:, 0]:
+        y.append(plant.y)
+        plant.step(u)
     lines = "\n".join(f"{float(y_ref[k])!r} {float(y_ref[k + 1])!r} {float(y[k])!r}" for k in range(len(y)))
-    output = subprocess.run([str(library / "harness"), *_harness_arguments(law, params, nominal)], input=lines,
+    output = subprocess.run([str(library / "harness"), *_harness_arguments(law, params, nominal, mpc)], input=lines,
                             capture_output=True, text=True, check=True).stdout
     got = np.loadtxt(output.splitlines())
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
-    # 1e-12 of each signal's range: the same expressions compiled; y is rebuilt from e with one rounding.
-    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
+    # 1e-12 of each signal's range: the same expressions compiled. 1e-9 for law 4: its QP is solved by
+    # qrqp's generated C against CasADi's own qrqp.
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12 if mpc is None else 1e-9)
 
 
 def test_init_refuses_bad_parameters_naming_them(library):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller_fmu.mpc_laws import DIAGNOSTICS, MpcParameters, initial_state, mpc_law_function, parameter_vector
+from controller_fmu.mpc_laws import DIAGNOSTICS, MpcParameters, initial_state, mpc_step_function, parameter_vector
 from controller_fmu.siso_laws import Law, law_function
 from controller_fmu.siso_laws import initial_state as siso_initial_state
 from controller_fmu.siso_laws import parameter_vector as siso_parameter_vector
@@ -18,7 +18,7 @@ from plant_fmu.arx import ArxPlant
 
 def closed_loop(params, mpc, nominal=PLANT, plant_model=PLANT, steps=400, max_iter=100):
     """MPC law on the ARX plant along the step: u and the diagnostics per sample."""
-    f = mpc_law_function(nominal.na, nominal.nb, mpc.horizon, mpc.moves, max_iter)
+    f = mpc_step_function(nominal.na, nominal.nb, mpc.horizon, mpc.moves, max_iter)
     p, x = parameter_vector(nominal, params, mpc), initial_state(nominal.na, nominal.nb, params, mpc.moves)
     plant, y_ref = ArxPlant(plant_model), step_reference()
     us, diags = [], []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,8 +11,9 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
-from controller_fmu.controller import SisoController
-from controller_fmu.siso_fmu import fmu_parameters, siso_fmu_spec
+from controller_fmu.controller import MpcController, SisoController
+from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.siso_fmu import FMU_MPC, MPC_PPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import build_fmu
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
@@ -35,18 +37,24 @@ CASES = [
      step_reference()),
     (Law.NGUYEN2017, law_parameters(Law.NGUYEN2017, 300.0), PLANT, PLANT, step_reference()),
 ]
+#: Law 4 with the FMU's horizons, bounds active: Example 2's estimates on the true plant.
+MPC = MpcParameters(horizon=FMU_MPC.horizon, moves=FMU_MPC.moves, weight_increment=1e-3, du_max=0.05)
+MPC_CASE = (MPC_PPC, replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=0.3), EXAMPLE2_NOMINAL, PLANT,
+            step_reference())
 
 
-def closed_loop_through_fmu(fmu, law, params, nominal, plant_model, y_ref):
-    """The FMU as controller of the Python ARX plant, Gauss-Seidel: read u(k) from the inputs of t_k."""
-    slave = Slave(fmu, "controller", fmu_parameters(nominal, params)).start()
+def closed_loop_through_fmu(fmu, law, params, nominal, plant_model, y_ref, mpc=None):
+    """The FMU as controller of the Python ARX plant, Gauss-Seidel: read u(k) from the inputs of t_k.
+    Rows: u, e, rho, bound_upper, bound_lower (and qp_fallback with ``mpc``)."""
+    slave = Slave(fmu, "controller", fmu_parameters(nominal, params, mpc)).start()
     plant = ArxPlant(plant_model)
+    names = ("u", "e", "rho", "bound_upper", "bound_lower") + (() if mpc is None else ("qp_fallback",))
     rows = []
     try:
         for k in range(len(y_ref) - 1):
             for name, value in (("y_ref", y_ref[k]), ("y_ref_next", y_ref[k + 1]), ("y", plant.y)):
                 slave.set(name, value)
-            rows.append([slave.get(n) for n in ("u", "e", "rho", "bound_upper", "bound_lower")])
+            rows.append([slave.get(n) for n in names])
             slave.slave.doStep(k * params.T, params.T)
             plant.step(rows[-1][0])
     finally:
@@ -54,13 +62,15 @@ def closed_loop_through_fmu(fmu, law, params, nominal, plant_model, y_ref):
     return np.array(rows)
 
 
-def closed_loop_in_python(params, nominal, plant_model, y_ref):
-    controller, plant = SisoController(nominal, params), ArxPlant(plant_model)
+def closed_loop_in_python(params, nominal, plant_model, y_ref, mpc=None):
+    controller = SisoController(nominal, params) if mpc is None else MpcController(nominal, params, mpc)
+    plant = ArxPlant(plant_model)
     rows = []
     for k in range(len(y_ref) - 1):
         result = controller.step(plant.y, y_ref[k], y_ref[k + 1])
         d = result.diagnostics
-        rows.append([result.u, d["e"], d["rho"], d["bound_upper"], d["bound_lower"]])
+        rows.append([result.u, d["e"], d["rho"], d["bound_upper"], d["bound_lower"]]
+                    + ([] if mpc is None else [d["qp_fallback"]]))
         plant.step(result.u)
     return np.array(rows)
 
@@ -80,10 +90,46 @@ def test_native_fmu_equals_the_python_law_in_closed_loop(fmus, case):
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
 
 
-def test_pythonfmu_twin_equals_the_python_law(fmus):
-    law, params, nominal, plant_model, y_ref = CASES[2]
-    expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:301])
-    got = call_in_fresh_process(closed_loop_through_fmu, fmus[1], law, params, nominal, plant_model, y_ref[:301])
+def test_native_fmu_law_4_equals_the_python_mpc_in_closed_loop(fmus):
+    law, params, nominal, plant_model, y_ref = MPC_CASE
+    expected = closed_loop_in_python(params, nominal, plant_model, y_ref, MPC)
+    got = closed_loop_through_fmu(fmus[0], law, params, nominal, plant_model, y_ref, MPC)
+    # 1e-9 of each signal's range: the same QP solved by qrqp compiled from CasADi's generated C and by
+    # CasADi's own qrqp; both stop on the same active set, so only the last linear solves differ.
+    scale = np.maximum(1.0, np.abs(expected).max(axis=0))
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9)
+    u = got[:, 0]
+    assert np.abs(u).max() <= params.u_max and np.abs(np.diff(np.r_[0.0, u])).max() <= MPC.du_max * (1 + 1e-12)
+    assert np.abs(u).max() > 0.99 * params.u_max  # the bound is active somewhere, not just met
+
+
+def test_law_4_falls_back_and_logs_when_the_qp_is_rejected(tmp_path, capsys):
+    """Built with qrqp capped at one iteration, the QP is rejected at some samples: qp_fallback is 1
+    there, each is logged, the bounds hold, and the FMU still equals the Python law."""
+    capped = MpcParameters(horizon=FMU_MPC.horizon, moves=FMU_MPC.moves, max_iter=1)
+    fmu = build_fmu(siso_fmu_spec(capped), tmp_path, tmp_path / "build")
+    law, params, nominal, plant_model, y_ref = MPC_CASE
+    mpc = MpcParameters(horizon=capped.horizon, moves=capped.moves, weight_increment=1e-3, du_max=0.05, max_iter=1)
+    capsys.readouterr()
+    got = closed_loop_through_fmu(fmu, law, params, nominal, plant_model, y_ref[:201], mpc)
+    log = capsys.readouterr().out  # fmpy's logger prints the FMU's messages
+    expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:201], mpc)
+    fallbacks = int(got[:, 5].sum())
+    assert fallbacks >= 5
+    assert log.count("the QP solution of law 4 was rejected") == fallbacks
+    u = got[:, 0]
+    assert np.abs(u).max() <= params.u_max and np.abs(np.diff(np.r_[0.0, u])).max() <= mpc.du_max * (1 + 1e-12)
+    # 1e-9 of each signal's range: as in the law-4 comparison above.
+    scale = np.maximum(1.0, np.abs(expected).max(axis=0))
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("case, mpc", [(CASES[2], None), (MPC_CASE, MPC)], ids=["law2", "law4"])
+def test_pythonfmu_twin_equals_the_python_law(fmus, case, mpc):
+    law, params, nominal, plant_model, y_ref = case
+    expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:301], mpc)
+    got = call_in_fresh_process(closed_loop_through_fmu, fmus[1], law, params, nominal, plant_model, y_ref[:301],
+                                mpc)
     # 1e-12 of each signal's range: CasADi's virtual machine against itself.
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)

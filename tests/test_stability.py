@@ -36,7 +36,7 @@ def test_a_sampled_controller_takes_its_parameter_T_as_its_step():
     from controller_fmu.siso_fmu import siso_fmu_spec
     from orchestration.stability import parameter_values
 
-    spec = siso_fmu_spec()
+    spec = siso_fmu_spec(mpc=None)  # couple() composes SX functions: laws 0-3
     p = parameter_values(spec, {"T": 2e-3, "ppc_q": 100.0})
     with pytest.raises(ValueError, match="not equal to its internal step 0.002"):
         couple({"controller": spec}, [], {"controller": p}, 1e-3)
@@ -62,7 +62,7 @@ def test_linear_analysis_agrees_with_the_simulated_example2():
 def test_an_algebraic_loop_between_feedthrough_components_is_refused():
     from controller_fmu.siso_fmu import siso_fmu_spec
 
-    spec = siso_fmu_spec()
+    spec = siso_fmu_spec(mpc=None)  # couple() composes SX functions: laws 0-3
     with pytest.raises(ValueError, match="algebraic loop"):
         couple({"a": spec, "b": spec}, [Connection("a", "u", "b", "y"), Connection("b", "u", "a", "y")],
                {"a": np.array(spec.start_values("parameter")), "b": np.array(spec.start_values("parameter"))},
