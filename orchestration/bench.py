@@ -2,6 +2,8 @@
 
 * SISO laws: each law through its CasADi ``Function`` on the Example 1 plant in
   closed loop (so the branches taken are those of a real run).
+* MPC-PPC (law 4 of the SISO controller), generated C alone, per control step
+  (the QP solve, outputs and update) along a 10 s closed loop, for N = 5, 10, 20.
 * Exoskeleton controller, per mode: the law's CasADi ``Function`` from Python,
   the native FMU through fmpy, and its generated C alone, on gait inputs.
 * Co-simulation: Example 3 (gait, controller, SEA leg; 10 s at 1 ms) through our
@@ -18,6 +20,7 @@ Figures are medians (and maxima) over many single steps, each timed alone.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import shutil
@@ -27,19 +30,22 @@ from pathlib import Path
 
 import numpy as np
 
-from controller_fmu.controller import SisoController
+from controller_fmu.controller import MpcController, SisoController
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode, exo_law_function
 from controller_fmu.exo_laws import initial_state, parameter_vector
+from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
+from controller_fmu.siso_laws import Law
 from fmu_builder import FmuSpec, build_fmu
 from fmu_builder.build import time_generated_step
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
-from controller_fmu.siso_laws import Law
 from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
+from .closed_loop import simulate_siso
 from .fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
-from .paper_examples import FUNNEL, PLANT, T, law_parameters, sine_reference
+from .paper_examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = 1e-3  #: s
 
@@ -188,6 +194,41 @@ def exo_bench_lines(n_steps: int) -> list[str]:
     return lines
 
 
+#: Horizons N timed for MPC-PPC, each with the FMU's control horizon M.
+MPC_HORIZONS = (5, 10, 20)
+#: The MPC-PPC run timed: Example 2's estimates controlling the true plant, |u| <= 0.3, |du| <= 0.05,
+#: w_du = 1e-3 (the bounds active: the QP works), a reference stepping between 0 and 1 every second.
+MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 10.0
+
+
+def mpc_bench_lines() -> list[str]:
+    """Generated C of law 4 alone, per control step, median and maximum over the 10 s closed loop."""
+    samples = round(MPC_BENCH_SECONDS / T)
+    y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
+    params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)
+    lines = [f"MPC-PPC (SISO law 4), generated C alone, per control step (solve, outputs, update) over a "
+             f"{MPC_BENCH_SECONDS:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
+             f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, qrqp capped at "
+             f"{FMU_MPC.max_iter} iterations",
+             f"{'horizon N':10s} {'median_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
+    with tempfile.TemporaryDirectory() as folder:
+        work = Path(folder)
+        for horizon in MPC_HORIZONS:
+            mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
+                                du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
+            # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
+            record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
+            inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
+            spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
+            build_fmu(spec, work / "fmus", work / "build")
+            slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
+            overrides = {slots[name]: value for name, value in fmu_parameters(EXAMPLE2_NOMINAL, params, mpc).items()}
+            median_ns, max_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides, inputs)
+            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f} "
+                         f"{int(np.sum(record['qp_fallback'])):13d}")
+    return lines
+
+
 COSIM_SCENARIO = "example3_remedy_pid_ff_ppc"  #: the Example 3 system timed by the co-simulation rows
 NATIVE_REPEATS = 5  #: runs per engine with the native FMUs (one with the slow pythonfmu twins)
 
@@ -278,6 +319,8 @@ def run_bench(n_steps: int = 5000) -> str:
         lines.append(f"{law.name:20s} {np.median(times):10.2f} {np.percentile(times, 90):10.2f} {times.max():10.2f}")
     lines.append("")
     lines += exo_bench_lines(20 * n_steps)  # 100 000 steps at the default 5000
+    lines.append("")
+    lines += mpc_bench_lines()
     lines.append("")
     lines += fmu_bench_lines(n_steps)
     lines.append("")

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from controller_fmu.funnel import FunnelParameters
+from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import fmu_parameters
 from controller_fmu.siso_laws import Law, SisoLawParameters
 from plant_fmu.arx import ArxModel
@@ -126,18 +127,18 @@ def paper_runs() -> list[PaperRun]:
     return runs
 
 
-def step_run_system(run: PaperRun, fmu_dir: Path) -> SystemStructure:
+def step_run_system(run: PaperRun, fmu_dir: Path, mpc: MpcParameters | None = None) -> SystemStructure:
     """A step run of Examples 1-2 as a system of FMUs: ``ARXPlant`` (the true plant, at rest at 0)
-    and ``PPCSisoController`` (the law on its nominal model), the constant reference y_d = 1 bound
-    to the controller's unconnected inputs."""
+    and ``PPCSisoController`` (the law on its nominal model; with ``mpc``, law 4 with ``run``'s
+    funnel), the constant reference y_d = 1 bound to the controller's unconnected inputs."""
     if run.reference != "step":
         raise ValueError(f"{run.label}: only step runs have a constant reference; got {run.reference!r}")
     plant = {"na": run.plant.na, "nb": run.plant.nb, "y_0": 0.0}
     for i in range(4):
         plant[f"a[{i + 1}]"] = run.plant.a[i] if i < run.plant.na else 0.0
         plant[f"b[{i + 1}]"] = run.plant.b[i] if i < run.plant.nb else 0.0
-    controller = {name: (int(v) if name in ("law", "na", "nb") else float(v))
-                  for name, v in fmu_parameters(run.nominal, run.params).items()}
+    controller = {name: (int(v) if name in ("law", "na", "nb", "mpc_horizon", "mpc_moves") else float(v))
+                  for name, v in fmu_parameters(run.nominal, run.params, mpc).items()}
     controller.update({"y_ref": 1.0, "y_ref_next": 1.0})
     components = (Component("plant", Path(fmu_dir) / "ARXPlant.fmu", plant),
                   Component("controller", Path(fmu_dir) / "PPCSisoController.fmu", controller))

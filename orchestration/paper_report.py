@@ -13,6 +13,7 @@ import numpy as np
 
 from controller_fmu.controller import MpcController, SisoController
 from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.siso_fmu import FMU_MPC
 from controller_fmu.siso_laws import Law
 from plant_fmu.arx import ArxPlant
 
@@ -75,15 +76,21 @@ def simulate_paper_run(run: PaperRun, fmu_dir: Path | None = None) -> PaperResul
     radius = siso_loop_radius(run.nominal, run.plant, run.params)
     fmu_max_du = None
     if fmu_dir is not None and run.reference == "step":
-        system = step_run_system(run, fmu_dir)
-        try:
-            records = simulate(system, RunOptions(stop_time=system.stop_time, step=run.params.T,
-                                                  record=("controller.u",)))
-        except RunError as error:  # compare what there is (a diverging plant may stop the FMUs)
-            records = error.results
-        n = min(len(record.t), len(records))
-        fmu_max_du = float(np.max(np.abs(records["controller.u"][:n] - record["u"][:n]))) if n else math.nan
+        fmu_max_du = fmu_agreement(run, record, fmu_dir)
     return PaperResult(run, record, metrics, delta, violations, radius, fmu_max_du)
+
+
+def fmu_agreement(run: PaperRun, record: SisoRun, fmu_dir: Path, mpc: MpcParameters | None = None) -> float:
+    """max |u_FMU - u| over the samples both have: the step run through ``ARXPlant`` and
+    ``PPCSisoController`` (law 4 with ``mpc``) against the monolithic ``record`` (unit of u)."""
+    system = step_run_system(run, fmu_dir, mpc)
+    try:
+        records = simulate(system, RunOptions(stop_time=system.stop_time, step=run.params.T,
+                                              record=("controller.u",)))
+    except RunError as error:  # compare what there is (a diverging plant may stop the FMUs)
+        records = error.results
+    n = min(len(record.t), len(records))
+    return float(np.max(np.abs(records["controller.u"][:n] - record["u"][:n]))) if n else math.nan
 
 
 def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[PaperResult]:
@@ -102,7 +109,7 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[PaperResult]:
                         out_dir / f"{group}.png", funnel_run=with_funnel[0] if with_funnel else None)
     write_tables(results, out_dir)
     (out_dir / "stability.md").write_text(exo_stability_table(), encoding="utf-8")
-    (out_dir / "mpc.md").write_text(mpc_comparison_table(), encoding="utf-8")
+    (out_dir / "mpc.md").write_text(mpc_comparison_table(fmu_dir), encoding="utf-8")
     run_example3(out_dir, fmu_dir)
     return results
 
@@ -112,28 +119,37 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[PaperResult]:
 MPC_RUNS = tuple(MpcParameters(horizon=n, weight_increment=1e-3, du_max=0.05) for n in (5, 10))
 
 
-def mpc_comparison_table() -> str:
-    """Markdown: MPC-PPC against OSAC-PPC and improved OSAC-PPC on the step of Examples 1-2 (Python)."""
-    header = "| example | law | IAE | TV_u | max abs du | inside_fraction | qp fallbacks | diverged_at_s |"
+def mpc_comparison_table(fmu_dir: Path | None = None) -> str:
+    """Markdown: MPC-PPC against OSAC-PPC and improved OSAC-PPC on the step of Examples 1-2 (Python);
+    with ``fmu_dir``, the MPC-PPC run with the FMU's horizons also through the FMUs (``fmu_max_du``)."""
+    header = ("| example | law | IAE | TV_u | max abs du | inside_fraction | qp fallbacks | diverged_at_s "
+              "| fmu_max_du |")
     lines = ["MPC-PPC (the MPC linear part with the PPC part, `controller_fmu/mpc_laws.py`) against the "
-             "one-step-ahead laws, step of Examples 1-2, 1 s, q = 200 for all; MPC-PPC with N = 5, 10, w_du = "
-             "1e-3 and |du| <= 0.05 per sample (ASSUMED tuning). Monolithic runs: the MPC law is not yet in the "
-             "FMUs.", "", header, "|---|---|---|---|---|---|---|---|"]
+             "one-step-ahead laws, step of Examples 1-2, 1 s, q = 200 for all; MPC-PPC with N = 5, 10, "
+             f"M = {FMU_MPC.moves}, w_du = 1e-3 and |du| <= 0.05 per sample (ASSUMED tuning). Monolithic runs; "
+             f"`fmu_max_du`: the run with the FMU's horizons (N = {FMU_MPC.horizon}, M = {FMU_MPC.moves}) "
+             "through ARXPlant + PPCSisoController (law 4), max |u_FMU - u|.", "", header,
+             "|---|---|---|---|---|---|---|---|---|"]
     for example, nominal in (("1 (exact model)", PLANT), ("2 (estimates)", EXAMPLE2_NOMINAL)):
-        controllers = [("OSAC-PPC", SisoController(nominal, law_parameters(Law.OSAC_PPC, 200.0))),
+        params = law_parameters(Law.OSAC_PPC, 200.0)
+        controllers = [("OSAC-PPC", SisoController(nominal, params), None),
                        ("improved OSAC-PPC lambda=0.2",
-                        SisoController(nominal, law_parameters(Law.IMPROVED_OSAC_PPC, 200.0, lam=0.2)))]
-        controllers += [(f"MPC-PPC N={m.horizon}", MpcController(nominal, law_parameters(Law.OSAC_PPC, 200.0), m))
-                        for m in MPC_RUNS]
-        for label, controller in controllers:
+                        SisoController(nominal, law_parameters(Law.IMPROVED_OSAC_PPC, 200.0, lam=0.2)), None)]
+        controllers += [(f"MPC-PPC N={m.horizon}", MpcController(nominal, params, m), m) for m in MPC_RUNS]
+        for label, controller, mpc in controllers:
             record = simulate_siso(controller, ArxPlant(PLANT), step_reference())
             m = tracking_metrics(record["e"], record["u"], controller.params.T, record["bound_upper"],
                                  record["bound_lower"])
             du = float(np.max(np.abs(np.diff(np.concatenate([[0.0], record["u"]])))))
             fallbacks = int(np.sum(record["qp_fallback"])) if "qp_fallback" in record.signals else "n/a"
             diverged = "" if record.diverged_at is None else f"{record.diverged_at:.3f}"
+            agreement = ""
+            if fmu_dir is not None and mpc is not None and (mpc.horizon, mpc.moves) == (FMU_MPC.horizon,
+                                                                                      FMU_MPC.moves):
+                run = PaperRun("mpc", label, params, nominal, PLANT, "step")
+                agreement = f"{fmu_agreement(run, record, fmu_dir, mpc):.3g}"
             lines.append(f"| {example} | {label} | {m['IAE']:.4g} | {m['TV_u']:.4g} | {du:.3g} | "
-                         f"{m['inside_fraction']:.3f} | {fallbacks} | {diverged} |")
+                         f"{m['inside_fraction']:.3f} | {fallbacks} | {diverged} | {agreement} |")
     return "\n".join(lines) + "\n"
 
 

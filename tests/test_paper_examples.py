@@ -9,6 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from plant_fmu.arx import ArxPlant, model_error, rest_input
+from orchestration.bench import MPC_HORIZONS
 from orchestration.cli import main
 from orchestration.paper_examples import EXAMPLE2_NOMINAL, PLANT, paper_runs
 from orchestration.paper_report import simulate_paper_run
@@ -107,6 +108,9 @@ def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
     assert (tmp_path / "example3_remedy_pid_ff_ppc" / "results.csv").exists()
     mpc = (tmp_path / "mpc.md").read_text()
     assert mpc.count("| MPC-PPC N=") == 4 and mpc.count("\n| ") == 1 + 8  # header and 2 x 4 runs
+    # The N = 10 runs through the FMU's law 4: qrqp's generated C against CasADi's own, 1e-9 of |u| ~ 1.
+    agreements = [line.split("|")[-2].strip() for line in mpc.splitlines() if "| MPC-PPC N=10 |" in line]
+    assert len(agreements) == 2 and all(float(a) <= 1e-9 for a in agreements)
 
 
 def test_bench_prints_one_row_per_law(capsys):
@@ -117,6 +121,10 @@ def test_bench_prints_one_row_per_law(capsys):
     assert set(law_rows) == laws
     for figures in law_rows.values():
         assert len(figures) == 3 and all(float(v) > 0 for v in figures)
+    start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
+    mpc_rows = rows[start:start + len(MPC_HORIZONS)]
+    assert [int(row[0]) for row in mpc_rows] == list(MPC_HORIZONS)
+    assert all(0 < float(row[1]) <= float(row[2]) and int(row[3]) >= 0 for row in mpc_rows)
 
 
 def test_plant_starts_at_rest_at_y0():
