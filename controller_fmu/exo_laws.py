@@ -4,10 +4,9 @@ Three modes share one incremental law per joint (i = 1 hip, 2 knee, 3 ankle):
 
 * ``PID`` (0): the incremental PID of Eq. 36;
 * ``PID_FF`` (1): Eq. 36 plus the dynamics feed-forward of Eq. 33 on the nominal model;
-* ``PID_FF_PPC`` (2): mode 1 plus the prescribed-performance part of Eq. 34-35;
-* ``MPC_FF_PPC`` (3): the linear part an MPC per joint instead of the PID, with the
-  feed-forward and the PPC part (:mod:`controller_fmu.exo_mpc`; its fallback is mode 2,
-  which this module computes).
+* ``PID_FF_PPC`` (2): mode 1 plus the prescribed-performance part of Eq. 34-35.
+
+Mode 3 is kept for an MPC linear part.
 
 Reading of the equations (stated because the sources available give them only
 in summary; see README, "Reconstruction")
@@ -113,7 +112,6 @@ class ExoMode(enum.IntEnum):
     PID = 0  #: incremental PID, Eq. 36
     PID_FF = 1  #: PID + dynamics feed-forward, Eq. 33
     PID_FF_PPC = 2  #: PID + dynamics + prescribed performance, Eq. 34-35
-    MPC_FF_PPC = 3  #: MPC + dynamics + prescribed performance (controller_fmu.exo_mpc)
 
 
 #: Inputs, each per joint, in this order: (name, meaning, unit).
@@ -137,10 +135,6 @@ JOINT_PARAMETERS = (
     ("chi_lower_0", "", "lower bound factor: e > -chi_lower rho (Eq. 7)"),
     ("tau_max", "N.m", "torque saturation |tau| <= tau_max, kept as tau(k-1) (anti-windup)"),
     ("tau_0", "N.m", "PID part of the torque before the first sample"),
-    ("dtau_max", "N.m", "mode 3: rate bound |tau(k) - tau(k-1)| <= dtau_max per sample"),
-    ("mpc_weight_error", "", "mode 3: MPC weight w_e on the predicted error, > 0, in 1/rad^2"),
-    ("mpc_weight_input", "", "mode 3: MPC weight w_u on the feedback torque tau - tau_ff, >= 0, in 1/(N.m)^2"),
-    ("mpc_weight_increment", "", "mode 3: MPC weight w_du on its increment, >= 0, in 1/(N.m)^2"),
 )
 
 
@@ -170,8 +164,7 @@ class ParameterSlot:
 
 def _slots() -> tuple[ParameterSlot, ...]:
     slots = [ParameterSlot("mode", "", "0 PID (Eq. 36), 1 PID + feed-forward (Eq. 33), "
-                           "2 PID + feed-forward + PPC (Eq. 34-35), 3 MPC + feed-forward + PPC", "Integer", 0,
-                           int(ExoMode.MPC_FF_PPC)),
+                           "2 PID + feed-forward + PPC (Eq. 34-35); 3 is reserved", "Integer", 0, 2),
              ParameterSlot("T", "s", "sample time; the communication step must equal it")]
     for name, unit, description in JOINT_PARAMETERS:
         slots += [ParameterSlot(f"{name}[{i + 1}]", unit, f"{joint}: {description}")
@@ -213,12 +206,7 @@ class ExoControllerParameters:
     tau_max : tuple of 3 float
         Saturation |tau| <= tau_max (N.m), > 0.
     tau_0 : tuple of 3 float
-        PID part of the torque before the first sample (N.m); in mode 3, |tau_0| <= tau_max.
-    dtau_max : tuple of 3 float
-        Mode 3: rate bound |tau(k) - tau(k-1)| <= dtau_max (N.m per sample), > 0.
-    mpc_weight_error, mpc_weight_input, mpc_weight_increment : tuple of 3 float
-        Mode 3: the MPC's weights w_e > 0 (1/rad^2), w_u >= 0 and w_du >= 0 (1/(N.m)^2)
-        (:mod:`controller_fmu.exo_mpc`).
+        PID part of the torque before the first sample (N.m).
     T : float
         Sample time (s), > 0.
     nominal : SeaParameters
@@ -237,10 +225,6 @@ class ExoControllerParameters:
     chi_lower_0: tuple[float, float, float] = (1.0, 1.0, 1.0)
     tau_max: tuple[float, float, float] = (100.0, 100.0, 100.0)
     tau_0: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dtau_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
-    mpc_weight_error: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    mpc_weight_input: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mpc_weight_increment: tuple[float, float, float] = (1e-9, 1e-9, 1e-9)
     T: float = 1e-3
     nominal: SeaParameters = NOMINAL_MODEL
 
@@ -248,7 +232,7 @@ class ExoControllerParameters:
         try:
             object.__setattr__(self, "mode", ExoMode(self.mode))
         except ValueError:
-            raise ValueError(f"mode = {self.mode!r}: expected one of {[m.name for m in ExoMode]} (0..3)") from None
+            raise ValueError(f"mode = {self.mode!r}: expected one of {[m.name for m in ExoMode]} (0..2)") from None
         for name, _, _ in JOINT_PARAMETERS:
             values = tuple(getattr(self, name))
             if len(values) != N:
@@ -289,7 +273,7 @@ def initial_state(params: ExoControllerParameters) -> np.ndarray:
     return np.asarray(initial_state_function()(parameter_vector(params))).ravel()
 
 
-def named_parameters(p):
+def _named(p: ca.SX) -> dict[str, ca.SX]:
     """Per-joint parameters as 3-vectors, scalars as themselves."""
     P = {"mode": p[SLOT_INDEX["mode"]], "T": p[SLOT_INDEX["T"]]}
     for name, _, _ in JOINT_PARAMETERS:
@@ -298,9 +282,9 @@ def named_parameters(p):
     return P
 
 
-def nominal_plant_vector(p):
+def _nominal_plant_vector(p: ca.SX) -> ca.SX:
     """The plant's parameter vector with the nominal entries; the others do not enter Eq. 33."""
-    entries = [ca.DM(0.0)] * N_PARAMETERS
+    entries = [ca.SX(0.0)] * N_PARAMETERS
     for name in NOMINAL_NAMES:
         entries[PARAMETER_NAMES.index(name)] = p[SLOT_INDEX[f"nominal_{fmi_name(name)}"]]
     return ca.vertcat(*entries)
@@ -331,14 +315,6 @@ def _checks() -> tuple[tuple[str, object, str], ...]:
     per_joint("chi_upper_0", lambda p, i: value(p, "chi_upper_0", i) <= 0, "chi_upper_0 > 0")
     per_joint("chi_lower_0", lambda p, i: value(p, "chi_lower_0", i) <= 0, "chi_lower_0 > 0")
     per_joint("tau_max", lambda p, i: value(p, "tau_max", i) <= 0, "tau_max > 0 (N.m)")
-    per_joint("dtau_max", lambda p, i: value(p, "dtau_max", i) <= 0, "dtau_max > 0 (N.m per sample)")
-    per_joint("mpc_weight_error", lambda p, i: value(p, "mpc_weight_error", i) <= 0, "mpc_weight_error > 0")
-    per_joint("mpc_weight_input", lambda p, i: value(p, "mpc_weight_input", i) < 0, "mpc_weight_input >= 0")
-    per_joint("mpc_weight_increment", lambda p, i: value(p, "mpc_weight_increment", i) < 0,
-              "mpc_weight_increment >= 0")
-    per_joint("tau_0", lambda p, i: ca.logic_and(p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC),
-                                                 ca.fabs(value(p, "tau_0", i)) > value(p, "tau_max", i)),
-              "|tau_0| <= tau_max in mode 3 (N.m)")
     return tuple(checks)
 
 
@@ -357,7 +333,7 @@ def parameter_check() -> ca.Function:
 def initial_state_function() -> ca.Function:
     """``x0(p)``: at rest, funnel at rho_0, PID part tau_0, no feed-forward yet."""
     p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    P = named_parameters(p)
+    P = _named(p)
     zeros = ca.SX.zeros(N)
     return ca.Function("exo_initial", [p], [ca.vertcat(0.0, P["rho_0"], zeros, zeros, zeros, P["tau_0"], zeros)])
 
@@ -373,7 +349,7 @@ def exo_law_function() -> ca.Function:
     x = ca.SX.sym("x", STATE_SIZE)
     w = ca.SX.sym("w", len(INPUTS) * N)
     p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    P = named_parameters(p)
+    P = _named(p)
     started, rho = x[0], x[1:1 + N]
     eps_1, eps_2, E_1, tau_1, ff_1 = (x[1 + k * N:1 + (k + 1) * N] for k in range(1, 6))
 
@@ -389,8 +365,7 @@ def exo_law_function() -> ca.Function:
     theta, inside = error_ratio(e, rho, P["chi_upper_0"], P["chi_lower_0"])
     Theta = 1.0 + reaching_law(theta - 1.0, P["ppc_q"] * P["T"])
     E_star = desired_next_error(Theta, rho_next, P["chi_upper_0"], P["chi_lower_0"])
-    # Mode 3 computes mode 2 as its fallback.
-    E_used = ca.if_else(P["mode"] >= int(ExoMode.PID_FF_PPC), E_star, ca.DM.zeros(N))
+    E_used = ca.if_else(P["mode"] == int(ExoMode.PID_FF_PPC), E_star, ca.DM.zeros(N))
 
     eps = q_ref_next - q
     eps_prev = ca.if_else(started, eps_1, eps)
@@ -400,7 +375,7 @@ def exo_law_function() -> ca.Function:
     # switch of sign(s) in E* does not reach the torque through the second difference.
     dtau = (P["Kp"] * ((eps - E_used) - (eps_prev - E_prev)) + P["Ki"] * (eps - E_used)
             + P["Kd"] * (eps - 2 * eps_prev + eps_prev2))
-    inverse = sea_inverse_dynamics()(q_ref_next, dq_ref_next, ddq_ref_next, ddq_ref_next, nominal_plant_vector(p))
+    inverse = sea_inverse_dynamics()(q_ref_next, dq_ref_next, ddq_ref_next, ddq_ref_next, _nominal_plant_vector(p))
     ff = ca.if_else(P["mode"] >= int(ExoMode.PID_FF), inverse, ca.DM.zeros(N))
     tau_free = ca.fmin(ca.fmax(tau_1 - ff_1 + dtau + ff, -P["tau_max"]), P["tau_max"])
     tau = ca.if_else(valid, tau_free, tau_1)
