@@ -23,10 +23,20 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mpc(args: argparse.Namespace):
+    """The horizons law 4 is built with, from --mpc-horizon, --mpc-moves (checked by MpcParameters)."""
+    from controller_fmu.mpc_laws import MpcParameters
+    from controller_fmu.siso_fmu import FMU_MPC
+
+    horizon = FMU_MPC.horizon if args.mpc_horizon is None else args.mpc_horizon
+    moves = min(FMU_MPC.moves, horizon) if args.mpc_moves is None else args.mpc_moves
+    return MpcParameters(horizon=horizon, moves=moves, max_iter=FMU_MPC.max_iter)
+
+
 def _build(args: argparse.Namespace) -> int:
     from .fmu_catalog import build_all
 
-    for fmu in build_all(Path(args.out), Path(args.build_dir)):
+    for fmu in build_all(Path(args.out), Path(args.build_dir), _mpc(args)):
         print(f"built {fmu}")
     return 0
 
@@ -34,7 +44,7 @@ def _build(args: argparse.Namespace) -> int:
 def _export_c(args: argparse.Namespace) -> int:
     from .fmu_catalog import export_controllers
 
-    for folder in export_controllers(Path(args.out)):
+    for folder in export_controllers(Path(args.out), _mpc(args)):
         print(f"exported {folder}")
     return 0
 
@@ -88,6 +98,13 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mpc_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mpc-horizon", type=int, metavar="N",
+                        help="prediction horizon of PPCSisoController's law 4, samples (default: 10)")
+    parser.add_argument("--mpc-moves", type=int, metavar="M",
+                        help="its control horizon, 1 <= M <= N, samples (default: min(3, N))")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``ppc-cosim``."""
     parser = argparse.ArgumentParser(prog="ppc-cosim", description=__doc__.splitlines()[0])
@@ -99,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     build = commands.add_parser("build", help="build every FMU into fmus/ (native) and fmus/pythonfmu/ (twins)")
     build.add_argument("--out", default="fmus", help="output folder (default: fmus)")
     build.add_argument("--build-dir", default="build/fmu", help="intermediate files (default: build/fmu)")
+    _mpc_arguments(build)
     build.set_defaults(handler=_build)
     run = commands.add_parser("run", help="co-simulate a scenario (TOML) and write its results folder")
     run.add_argument("scenario", help="scenario file (.toml)")
@@ -110,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     validate.set_defaults(handler=_validate)
     export = commands.add_parser("export-c", help="write the controllers as self-contained C99 libraries")
     export.add_argument("out", help="output folder (one subfolder per controller)")
+    _mpc_arguments(export)
     export.set_defaults(handler=_export_c)
     bench = commands.add_parser("bench", help="microseconds per step of each law and each FMU")
     bench.add_argument("--steps", type=int, default=5000, help="steps timed per law (default: 5000)")

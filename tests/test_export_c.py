@@ -251,3 +251,14 @@ def test_exo_init_refuses_bad_parameters_naming_them(libraries):
         output = subprocess.run([str(libraries["PPCExoController"] / "harness"), *arguments], input="",
                                 capture_output=True, text=True, check=True).stdout
         assert output.startswith("error") and f" {name}: " in output and "expected" in output, output
+
+
+def test_export_takes_the_mpc_horizons_and_refuses_bad_ones(tmp_path, capsys):
+    from orchestration.cli import main
+
+    assert main(["export-c", str(tmp_path / "ok"), "--mpc-horizon", "20", "--mpc-moves", "2"]) == 0
+    defaults = (tmp_path / "ok" / "ppc_siso" / "ppc_siso.c").read_text()
+    assert "params->mpc_horizon = 20;" in defaults and "params->mpc_moves = 2;" in defaults
+    capsys.readouterr()
+    assert main(["export-c", str(tmp_path / "bad"), "--mpc-horizon", "2", "--mpc-moves", "3"]) == 1
+    assert "moves = 3: expected an integer in 1..horizon = 2" in capsys.readouterr().err

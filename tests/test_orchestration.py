@@ -13,6 +13,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
+from controller_fmu.siso_laws import Law
 from orchestration.cli import main
 from orchestration.coupled_system import Connection
 from orchestration.exo_example import simulate_exo
@@ -20,6 +21,7 @@ from orchestration.master import RunError, RunOptions, simulate
 from orchestration.scenario import read_scenario
 from orchestration.stability import stabilizing_remedy
 from orchestration.system import Component, SystemStructure, read_ssd, rerooted, write_ssd
+from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
 
@@ -285,6 +287,25 @@ def test_shipped_siso_scenarios_equal_the_python_runs(fmus, name, group, label):
     scale = max(1.0, np.abs(python["u"]).max())
     assert_allclose(records["controller.u"] / scale, python["u"] / scale, rtol=0, atol=1e-12)
     assert_allclose(records["plant.y"], python["y"], rtol=0, atol=1e-12)
+
+
+def test_shipped_mpc_scenario_equals_the_python_mpc(fmus):
+    """example2_mpc_ppc_n10: law 4 through the FMUs against MpcController in Python, bounds held."""
+    from controller_fmu.controller import MpcController
+    from orchestration.closed_loop import simulate_siso
+    from orchestration.paper_examples import EXAMPLE2_NOMINAL, PLANT, law_parameters, step_reference
+    from orchestration.paper_report import MPC_RUNS
+
+    scenario = read_scenario(SCENARIOS / "example2_mpc_ppc_n10.toml", fmu_dir=fmus)
+    records = simulate(scenario.system, scenario.options)
+    mpc = next(m for m in MPC_RUNS if m.horizon == 10)
+    python = simulate_siso(MpcController(EXAMPLE2_NOMINAL, law_parameters(Law.OSAC_PPC, 200.0), mpc),
+                           ArxPlant(PLANT), step_reference())
+    # 1e-9 of the control's range: qrqp's generated C against CasADi's own qrqp.
+    scale = max(1.0, np.abs(python["u"]).max())
+    assert_allclose(records["controller.u"] / scale, python["u"] / scale, rtol=0, atol=1e-9)
+    assert_allclose(records["controller.qp_fallback"], python["qp_fallback"], rtol=0, atol=0)
+    assert np.abs(np.diff(np.r_[0.0, records["controller.u"]])).max() <= mpc.du_max * (1 + 1e-12)
 
 
 @pytest.mark.parametrize("line, message", [
