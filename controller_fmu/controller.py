@@ -78,9 +78,12 @@ class SisoController:
         for name, value in zip(INPUT_NAMES, inputs):
             if not math.isfinite(value):
                 raise ValueError(f"input {name} = {value!r}: expected a finite number")
-        u, x_next, diag = self.function(self.state, ca.DM(inputs), self._p)
+        u, x_next, diag = self._law(ca.DM(inputs))
         self._pending = np.asarray(x_next).ravel()
         return StepResult(float(u), dict(zip(self.diagnostic_names, np.asarray(diag).ravel())))
+
+    def _law(self, w: ca.DM):
+        return self.function(self.state, w, self._p)
 
     def commit(self) -> None:
         """Advance the state to that of the last :meth:`evaluate`."""
@@ -107,7 +110,12 @@ class MpcController(SisoController):
     def __init__(self, model: ArxModel, params: SisoLawParameters, mpc: mpc_laws.MpcParameters) -> None:
         super().__init__(model, params)
         self.mpc = mpc
-        self.function = mpc_laws.mpc_step_function(model.na, model.nb, mpc.horizon, mpc.moves, mpc.max_iter)
+        self.solve = mpc_laws.mpc_solve_function(model.na, model.nb, mpc.horizon, mpc.moves, mpc.max_iter)
+        self.function = mpc_laws.mpc_law_function(model.na, model.nb, mpc.horizon, mpc.moves)
         self._p = mpc_laws.parameter_vector(model, params, mpc)
         self.state = mpc_laws.initial_state(model.na, model.nb, params, mpc.moves)
         self.diagnostic_names = mpc_laws.DIAGNOSTICS
+
+    def _law(self, w: ca.DM):
+        # The QP as the FMU solves it: a failed solve leaves NaN, which the law refuses.
+        return self.function(self.state, w, self._p, mpc_laws.evaluate_stage(self.solve, self.state, w, self._p))

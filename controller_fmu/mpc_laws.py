@@ -64,6 +64,8 @@ from .siso_laws import parameter_vector as siso_parameter_vector
 #: Tolerance of the acceptance test: stationarity residual relative to 1 + |g|, and bound violation
 #: relative to 1 + the bound (qrqp's own tolerances are 1e-8).
 ACCEPT_TOLERANCE = 1e-6
+#: Bounds at or above this are taken as none when scaling the QP (an FMU stands for none with 1e30).
+NO_BOUND = 1e20
 #: Control horizon M unless one is given: few decisions keep qrqp's active-set iterations cheap.
 DEFAULT_MOVES = 3
 #: Diagnostics of the MPC law: those of the SISO laws, then the MPC's own.
@@ -169,7 +171,7 @@ def solution_size(moves: int) -> int:
 
 @functools.lru_cache(maxsize=None)
 def qp_problem(horizon: int, moves: int) -> ca.Function:
-    """The bounded MPC step shared by the SISO and the exoskeleton laws, as a scaled QP.
+    """The bounded MPC step, as a scaled QP.
 
     Decisions ``z = du(k..k+M-1)``, the first M = ``moves`` increments (the control horizon);
     u is held after them, over the rest of the N = ``horizon`` predicted samples. The step
@@ -200,8 +202,9 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     # Scaled for qrqp, whose absolute tolerances misjudge badly scaled problems (it returned bound-
     # violating points as solved on a 3-variable box QP): the variables to the bound on du (z = d y),
     # the cost to unit largest Hessian entry.
+    # A bound of NO_BOUND or more (the FMU's stand-in for none) does not set the scale.
     half_range = (u_hi - u_lo) / 2
-    d = ca.if_else(du_max < ca.inf, du_max, ca.if_else(half_range < ca.inf, half_range, 1.0))
+    d = ca.if_else(du_max < NO_BOUND, du_max, ca.if_else(half_range < NO_BOUND, half_range, 1.0))
     H_y = H * d**2
     c = ca.fmax(ca.mmax(ca.fabs(H_y)), 1e-300)
     # The previous solution shifted by one sample, moved into this sample's bounds. (Its multipliers as
@@ -215,38 +218,61 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
 @functools.lru_cache(maxsize=None)
 def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
     """``qp_solve(*QP_INPUTS) -> s``: qrqp on :func:`qp_problem`, capped at ``max_iter`` iterations;
-    ``s`` the raw solution (:func:`solution_size`). qrqp's own verdict is not used: the generated C
-    of a failed solve returns an error code (the FMU wrappers then leave NaN in ``s``), and
-    :func:`qp_result_function` judges the solution itself."""
+    ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
+
+    When qrqp does not report success, the generated C returns an error code before writing ``s``
+    (the FMU wrappers and the C library then leave NaN there) and a call from Python raises
+    (:func:`evaluate_stage` turns that into the same NaN). A reported success is not trusted:
+    :func:`qp_result_function` judges ``s`` itself."""
     symbols = _qp_symbols(horizon, moves)
     h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
     qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
                   {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
-                   "error_on_fail": False})
+                   "error_on_fail": True})
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
                        [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
+
+
+def evaluate_stage(solve: ca.Function, *arguments) -> np.ndarray:
+    """A solve stage evaluated from Python as the FMU wrappers evaluate it: NaN if it fails."""
+    try:
+        return np.asarray(solve(*arguments)).ravel()
+    except RuntimeError:
+        return np.full(solve.size1_out(0), np.nan)
 
 
 @functools.lru_cache(maxsize=None)
 def qp_result_function(horizon: int, moves: int) -> ca.Function:
     """``qp_result(*QP_INPUTS, s) -> (z, accepted, residual, violation)``.
 
-    ``accepted`` is 1 if ``s`` is finite and meets the bounds and the KKT stationarity condition
-    of :func:`qp_problem` to :data:`ACCEPT_TOLERANCE`; ``z`` (the increments) is then the minimiser.
+    ``accepted`` is 1 if ``s`` is finite and meets the KKT conditions of :func:`qp_problem` to
+    :data:`ACCEPT_TOLERANCE`: the bounds (``violation``, in the unit of u), stationarity, and
+    multipliers of the right sign on active bounds only (``residual``, relative to 1 + |g|, the
+    larger of the two). The problem is strictly convex, so ``z`` (the increments) is then its
+    minimiser to that tolerance.
     """
     symbols = _qp_symbols(horizon, moves)
     s = ca.MX.sym("s", solution_size(moves))
     F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm = symbols
-    h, g, a, _, _, _, _, _, d = qp_problem(horizon, moves)(*symbols)
+    h, g, a, lba, uba, lbx, ubx, _, d = qp_problem(horizon, moves)(*symbols)
     y_opt, lam_x, lam_a = s[:moves], s[moves:2 * moves], s[2 * moves:]
     z = d * y_opt
-    residual = ca.mmax(ca.fabs(ca.mtimes(h, y_opt) + g + ca.mtimes(a.T, lam_a) + lam_x)) / (1 + ca.mmax(ca.fabs(g)))
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(h, y_opt) + g + ca.mtimes(a.T, lam_a) + lam_x))
+    # CasADi's sign convention: a positive multiplier belongs to the upper bound, a negative one to the
+    # lower; each must sit on its bound (a multiplier at an infinite bound is not finite slack: refused).
+    ay = ca.mtimes(a, y_opt)
+    slack = ca.vertcat(*[ca.if_else(lam > 0, lam * (upper - value), ca.if_else(lam < 0, lam * (lower - value), 0.0))
+                         for lam, value, lower, upper in ((lam_x, y_opt, lbx, ubx), (lam_a, ay, lba, uba))
+                         if lam.numel() > 0])
+    complementarity = ca.mmax(ca.fabs(slack))
+    residual = ca.fmax(stationarity, complementarity) / (1 + ca.mmax(ca.fabs(g)))
     u_path = u_prev + ca.cumsum(z)
     violation = ca.mmax(ca.vertcat(ca.mmax(u_path) - u_hi, u_lo - ca.mmin(u_path), ca.mmax(ca.fabs(z[1:]) - du_max)
                                    if moves > 1 else -ca.inf, z[0] - du0_hi, du0_lo - z[0]))
     scale = 1 + ca.fmin(ca.fmax(ca.fabs(u_lo), ca.fabs(u_hi)), du_max)
-    finite = ca.logic_and(ca.fabs(residual) < ca.inf, ca.mmax(ca.fabs(s)) < ca.inf)
+    # Element by element: NaN < inf is false, while fmax and mmax would pass over a NaN.
+    finite = ca.sum1(ca.fabs(s) < ca.inf) == s.numel()
     accepted = ca.logic_and(finite, ca.logic_and(residual <= ACCEPT_TOLERANCE, violation <= ACCEPT_TOLERANCE * scale))
     return ca.Function(f"mpc_qp_result_N{horizon}_M{moves}", symbols + [s], [z, accepted, residual, violation],
                        list(QP_INPUTS) + ["s"], ["z", "accepted", "residual", "violation"])
@@ -328,17 +354,6 @@ def mpc_law_function(na: int, nb: int, horizon: int, moves: int) -> ca.Function:
     diag_out = ca.vertcat(P["diag"], ca.logic_and(valid, ca.logic_not(accepted)), residual, violation)
     return ca.Function(f"mpc_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p, s], [u, x_next, diag_out],
                        ["x", "w", "p", "s"], ["u", "x_next", "diag"])
-
-
-@functools.lru_cache(maxsize=None)
-def mpc_step_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``step(x, w, p) -> (u, x_next, diag)``: :func:`mpc_law_function` on :func:`mpc_solve_function`'s
-    solution, one call for a Python loop."""
-    x, w, p = _symbols(na, nb, moves)
-    s = mpc_solve_function(na, nb, horizon, moves, max_iter)(x, w, p)
-    u, x_next, diag = mpc_law_function(na, nb, horizon, moves)(x, w, p, s)
-    return ca.Function(f"mpc_step_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [u, x_next, diag],
-                       ["x", "w", "p"], ["u", "x_next", "diag"])
 
 
 def initial_state(na: int, nb: int, params: SisoLawParameters, moves: int, u0: float = 0.0) -> np.ndarray:

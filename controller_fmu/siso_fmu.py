@@ -4,8 +4,8 @@ One binary serves every law and every ARX order 1..4: the four law functions
 of :mod:`controller_fmu.siso_laws` and the MPC-PPC law of
 :mod:`controller_fmu.mpc_laws` are built at order 4, the coefficients above
 ``na``, ``nb`` are masked to zero, and the Integer parameter ``law`` selects the
-law's outputs and next state (the QP is solved only under law 4, once per sample:
-the output evaluation hands its next state to the update). The MPC's horizon N and
+law's outputs and next state. The QP of law 4 is the FMU's solve stage: solved once
+per sample (outputs and update share it), and only under law 4. The MPC's horizon N and
 control horizon M are fixed when the FMU is built (:func:`siso_fmu_spec`). Timing: outputs
 are computed from the inputs of t_k and the current state when read (direct
 feedthrough, declared); ``fmi2DoStep(t_k, h)`` commits the state; ``h`` must
@@ -76,11 +76,15 @@ _PARAMETERS = (
 )
 
 
+#: The parameters only law 4 uses.
+_MPC_PARAMETERS = ("mpc_weight_error", "mpc_weight_input", "mpc_weight_increment", "du_max")
+
+
 def _parameter_rows(mpc: MpcParameters | None) -> tuple:
     """The parameter table; with the MPC, its horizons (fixed at build: minimum = maximum = the value)."""
     if mpc is None:
         law = _PARAMETERS[0][:-1] + (int(Law.NGUYEN2017),)
-        return (law,) + _PARAMETERS[1:-4]
+        return (law,) + tuple(row for row in _PARAMETERS[1:] if row[0] not in _MPC_PARAMETERS)
     return _PARAMETERS + (
         ("mpc_horizon", "law 4: prediction horizon N (samples), fixed when the FMU is built", "", mpc.horizon,
          "Integer", mpc.horizon, mpc.horizon),
@@ -170,7 +174,8 @@ def _law_parameter_vector(law: Law, P: dict):
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
 def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
     """The FMU specification of ``PPCSisoController``, law 4 built with ``mpc``'s horizon N, control
-    horizon M and iteration cap (its weights and bound are only the start values).
+    horizon M and iteration cap (its weights, bound and ``ppc`` are not used: the weights and the
+    bound are FMU parameters, and law 4 is always MPC-PPC).
 
     ``mpc = None`` leaves law 4 out: laws 0-3 alone, in CasADi SX, which the loop analysis of
     :mod:`orchestration.stability` differentiates (a QP solution has no derivatives in CasADi).
@@ -191,6 +196,7 @@ def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
         # A one-step-ahead law leaves the MPC's warm start as it is and reports no QP.
         results[int(law)] = (u, ca.vertcat(x_next, x[n_siso:]), ca.vertcat(diag, sym.zeros(n_extra)))
     if mpc is not None:
+        # NO_LIMIT stands for no bound; the QP takes it as one (NO_LIMIT exceeds mpc_laws.NO_BOUND).
         p_mpc = ca.vertcat(_law_parameter_vector(Law.OSAC_PPC, P), 1.0, P["mpc_weight_error"],
                            P["mpc_weight_input"], P["mpc_weight_increment"], P["du_max"])
         is_mpc = P["law"] == MPC_PPC
@@ -261,4 +267,12 @@ rho_k = (rho_0 - rho_inf) kappa^k + rho_inf. rho_0 = rho_inf = 0 with law 1 is O
 input makes fmi2DoStep return fmi2Error (logged) with the state unchanged; the outputs stay finite (the law
 holds its last control for such an input). Invalid parameters are refused at fmi2ExitInitializationMode with
 a message naming the parameter.</p>
+<h2>Law 4: MPC-PPC</h2>
+<p>The one-step-ahead linear part replaced by a linear MPC on the same ARX model: over mpc_horizon samples it
+minimises mpc_weight_error times the squared predicted distance to y_d(k+1) - E*(k+1), plus mpc_weight_input
+u^2 and mpc_weight_increment du^2, deciding the first mpc_moves increments (u held after them), subject to
+|u| &lt;= u_max and |du| &lt;= du_max (1e30: none). mpc_horizon and mpc_moves are fixed when the FMU is built.
+The QP is solved by CasADi's qrqp, once per sample. A solution that fails the acceptance test (finite, within
+the bounds, the KKT conditions to 1e-6) is replaced by the increment of law 1 saturated to the same bounds:
+qp_fallback is then 1 and a warning is logged.</p>
 """

@@ -2,7 +2,7 @@
 
 Shipped inside each pythonfmu FMU's ``resources/`` with ``fmu_xml.py``,
 ``<model>.json`` (the variable table and timing) and
-``<model>_{update,output,initial,check}.casadi`` (the functions, serialized).
+``<model>_{update,output,initial,check,solve}.casadi`` (the functions, serialized).
 It follows the native wrapper (``fmi2_wrapper.c``): the same variables, value
 references, units, ranges and ModelStructure; outputs from the current inputs
 and state; the time and internal-step checks; parameters fixed after
@@ -50,6 +50,7 @@ class CasadiSlave(Fmi2Slave):
             for role in ("update", "output", "initial", "check", "solve"))
         nx, nu, np_, ny = spec["sizes"]
         self.staged = spec["solution_size"] > 0
+        self._cached = None  # (arguments, outputs) at the current state and inputs, once computed
         self.warnings = [tuple(w) for w in spec["warning_slots"]]
         self.x = np.zeros(nx)
         self.u = np.zeros(nu)
@@ -84,6 +85,7 @@ class CasadiSlave(Fmi2Slave):
             if fixed and self.initialized:
                 raise ValueError(f"parameter {name} is fixed after initialization")
             store[index] = value
+            self._cached = None
 
         kind = Integer if v["type"] == "Integer" else Real
         kwargs = dict(causality=causality, variability=variability, getter=getter,
@@ -118,14 +120,26 @@ class CasadiSlave(Fmi2Slave):
         return root
 
     def _arguments(self, x: np.ndarray) -> list:
-        """The arguments of output and update at x: x, u, p and, with a solve stage, its result."""
-        if self.staged:
-            return [x, self.u, self.p, self._solve(x, self.u, self.p)]
-        return [x, self.u, self.p]
+        """The arguments of output and update at x: x, u, p and, with a solve stage, its result
+        (NaN where the stage fails, as the native wrapper leaves it)."""
+        if not self.staged:
+            return [x, self.u, self.p]
+        try:
+            solution = np.asarray(self._solve(x, self.u, self.p)).ravel()
+        except RuntimeError:
+            solution = np.full(self._solve.size1_out(0), np.nan)
+        return [x, self.u, self.p, solution]
+
+    def _evaluated(self) -> tuple[list, np.ndarray]:
+        """(arguments, outputs) at the current state and inputs, evaluated once until one changes."""
+        if self._cached is None:
+            x = self.x if self.initialized else np.asarray(self._initial(self.p)).ravel()
+            arguments = self._arguments(x)
+            self._cached = (arguments, np.asarray(self._output(*arguments)).ravel())
+        return self._cached
 
     def _outputs(self) -> np.ndarray:
-        x = self.x if self.initialized else np.asarray(self._initial(self.p)).ravel()
-        return np.asarray(self._output(*self._arguments(x))).ravel()
+        return self._evaluated()[1]
 
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = start_time
@@ -146,6 +160,7 @@ class CasadiSlave(Fmi2Slave):
             raise ValueError("the initial state is not finite for these parameters")
         self.x = x0
         self.initialized = True
+        self._cached = None
 
     def _dt(self) -> float:
         """The internal step: fixed, or a parameter (a sampled controller's T)."""
@@ -169,9 +184,10 @@ class CasadiSlave(Fmi2Slave):
             return False
         x = self.x
         for k in range(n):
-            arguments = self._arguments(x)
+            # The first internal step starts where the outputs were read: their solve stage serves.
+            arguments, y = self._evaluated() if k == 0 else (self._arguments(x), None)
             if self.warnings:
-                y = np.asarray(self._output(*arguments)).ravel()
+                y = np.asarray(self._output(*arguments)).ravel() if y is None else y
                 for slot, message in self.warnings:
                     if y[slot] != 0.0:
                         self.log(f"t = {now + k * dt!r} s: {message}", Fmi2Status.warning)
@@ -181,6 +197,7 @@ class CasadiSlave(Fmi2Slave):
             return False
         self.x = x
         self.step_count += n
+        self._cached = None
         return True
 
     def _get_fmu_state(self):
@@ -200,3 +217,4 @@ class CasadiSlave(Fmi2Slave):
         self.initialized = False  # lets the stored parameters be written back
         super()._set_fmu_state(state)
         self.initialized = initialized
+        self._cached = None

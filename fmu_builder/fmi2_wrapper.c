@@ -6,7 +6,7 @@
  *
  *   MODEL_GUID, MODEL_NX, MODEL_NU, MODEL_NY, MODEL_NP     sizes
  *   MODEL_NS                                               length of the solve stage's result (0: none)
- *   MODEL_SZ_ARG, MODEL_SZ_RES, MODEL_SZ_IW, MODEL_SZ_W    CasADi work sizes (max of the three)
+ *   MODEL_SZ_ARG, MODEL_SZ_RES, MODEL_SZ_IW, MODEL_SZ_W    CasADi work sizes (max over the functions)
  *   MODEL_STEP_SIZE                                        internal step dt (s)
  *   MODEL_STEP_PARAMETER                                   slot of p holding dt at run time, or -1
  *   MODEL_EXACT_STEP                                       1: h must equal dt; 0: h a whole multiple of dt
@@ -67,7 +67,7 @@ typedef struct {
     int outputs_dirty; /* outputs and solution are out of date */
     double x_next[MODEL_NX > 0 ? MODEL_NX : 1];
     double violated[MODEL_N_CHECKS];
-    const double *arg[MODEL_SZ_ARG > 3 ? MODEL_SZ_ARG : 3];
+    const double *arg[MODEL_SZ_ARG > 4 ? MODEL_SZ_ARG : 4]; /* arg[3] is always set: the solution */
     double *res[MODEL_SZ_RES > 1 ? MODEL_SZ_RES : 1];
     long long iw[MODEL_SZ_IW > 0 ? MODEL_SZ_IW : 1];
     double w[MODEL_SZ_W > 0 ? MODEL_SZ_W : 1];
@@ -563,11 +563,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                          inst->s.u[VAR_INDEX[i]]);
     }
     for (k = 0; k < n; k++) {
-        if (k > 0) inst->outputs_dirty = 1; /* a new state: solve again */
         if (MODEL_N_WARNINGS > 0) {
             compute_outputs(inst);
             for (i = 0; i < MODEL_N_WARNINGS; i++) {
-                if (inst->y[WARNING_SLOT[i]] != 0.0)
+                /* A NaN (a failed output evaluation, already logged) is no warning of the model's. */
+                if (inst->y[WARNING_SLOT[i]] != 0.0 && !isnan(inst->y[WARNING_SLOT[i]]))
                     log_message(inst, fmi2Warning, "logStatusWarning", "t = %.17g s: %s",
                                 now + (double)k * dt, WARNING_MESSAGE[i]);
             }
@@ -577,6 +577,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         if (MODEL_UPDATE(inst->arg, inst->res, inst->iw, inst->w, 0) != 0)
             return error(inst, "fmi2DoStep: the model update failed");
         memcpy(inst->s.x, inst->x_next, sizeof inst->x_next);
+        inst->outputs_dirty = 1; /* a new state, also if the step fails below */
     }
     for (i = 0; i < MODEL_NX; i++) {
         if (!isfinite(inst->s.x[i])) return error(inst, "fmi2DoStep: the model state diverged (state %d is not finite)", i);

@@ -194,8 +194,13 @@ class FmuSpec:
                 )
 
     def output_dependencies(self) -> list[list[int]]:
-        """For each output slot, the input slots it depends on directly (structural, from ``output``)."""
-        pattern = self.output.jac_sparsity(0, 1)
+        """For each output slot, the input slots it depends on directly (structural, from ``output``
+        and, through its result, ``solve``)."""
+        output = self.output
+        if self.solve is not None:
+            symbols = self.solve.mx_in()
+            output = ca.Function("outputs", symbols, [self.outputs(*symbols)])
+        pattern = output.jac_sparsity(0, 1)
         rows, cols = pattern.row(), pattern.get_col()
         deps: list[list[int]] = [[] for _ in range(self.output.size1_out(0))]
         for row, col in zip(rows, cols):

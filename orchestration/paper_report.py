@@ -127,7 +127,7 @@ def mpc_comparison_table(fmu_dir: Path | None = None) -> str:
     lines = ["MPC-PPC (the MPC linear part with the PPC part, `controller_fmu/mpc_laws.py`) against the "
              "one-step-ahead laws, step of Examples 1-2, 1 s, q = 200 for all; MPC-PPC with N = 5, 10, "
              f"M = {FMU_MPC.moves}, w_du = 1e-3 and |du| <= 0.05 per sample (ASSUMED tuning). Monolithic runs; "
-             f"`fmu_max_du`: the run with the FMU's horizons (N = {FMU_MPC.horizon}, M = {FMU_MPC.moves}) "
+             f"`fmu_max_du` (named as in `metrics.md`, a difference of u): the run with the FMU's horizons (N = {FMU_MPC.horizon}, M = {FMU_MPC.moves}) "
              "through ARXPlant + PPCSisoController (law 4), max |u_FMU - u|.", "", header,
              "|---|---|---|---|---|---|---|---|---|"]
     for example, nominal in (("1 (exact model)", PLANT), ("2 (estimates)", EXAMPLE2_NOMINAL)):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller_fmu.mpc_laws import DIAGNOSTICS, MpcParameters, initial_state, mpc_step_function, parameter_vector
+from controller_fmu.controller import MpcController
+from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_laws import Law, law_function
 from controller_fmu.siso_laws import initial_state as siso_initial_state
 from controller_fmu.siso_laws import parameter_vector as siso_parameter_vector
@@ -16,18 +17,16 @@ from orchestration.paper_examples import EXAMPLE2_NOMINAL, PLANT, law_parameters
 from plant_fmu.arx import ArxPlant
 
 
-def closed_loop(params, mpc, nominal=PLANT, plant_model=PLANT, steps=400, max_iter=100):
-    """MPC law on the ARX plant along the step: u and the diagnostics per sample."""
-    f = mpc_step_function(nominal.na, nominal.nb, mpc.horizon, mpc.moves, max_iter)
-    p, x = parameter_vector(nominal, params, mpc), initial_state(nominal.na, nominal.nb, params, mpc.moves)
-    plant, y_ref = ArxPlant(plant_model), step_reference()
+def closed_loop(params, mpc, nominal=PLANT, plant_model=PLANT, steps=400):
+    """MPC law on the ARX plant along the step: u and the diagnostics (by name) per sample."""
+    controller, plant, y_ref = MpcController(nominal, params, mpc), ArxPlant(plant_model), step_reference()
     us, diags = [], []
     for k in range(steps):
-        u, x, diag = f(x, np.array([plant.y, y_ref[k], y_ref[k + 1]]), p)
-        us.append(float(u))
-        diags.append(np.asarray(diag).ravel())
-        plant.step(us[-1])
-    return np.array(us), np.array(diags)
+        result = controller.step(plant.y, y_ref[k], y_ref[k + 1])
+        us.append(result.u)
+        diags.append(result.diagnostics)
+        plant.step(result.u)
+    return np.array(us), {name: np.array([d[name] for d in diags]) for name in diags[0]}
 
 
 @pytest.mark.parametrize("ppc, law", [(False, Law.OSAC), (True, Law.OSAC_PPC)])
@@ -45,7 +44,7 @@ def test_horizon_one_is_the_one_step_ahead_law(ppc, law):
     # 1e-12 of the control's range: a 1x1 QP solved by QR against the closed-form division.
     scale = np.abs(expected).max()
     assert_allclose(us / scale, np.array(expected) / scale, rtol=0, atol=1e-12)
-    assert not diags[:, DIAGNOSTICS.index("qp_fallback")].any()
+    assert not diags["qp_fallback"].any()
 
 
 def test_bounds_on_u_and_its_increment_hold_at_every_sample():
@@ -56,20 +55,50 @@ def test_bounds_on_u_and_its_increment_hold_at_every_sample():
     # 1e-9 of the bound: qrqp meets active bounds to its tolerance (1e-8 absolute here on O(0.3)).
     assert np.abs(us).max() <= 0.3 * (1 + 1e-9)
     assert np.abs(du).max() <= 0.02 * (1 + 1e-9)
-    assert not diags[:, DIAGNOSTICS.index("qp_fallback")].any()
+    assert not diags["qp_fallback"].any()
     assert np.abs(du).max() > 0.0199, "the increment bound is active in this run (else the test shows nothing)"
 
 
 def test_a_failing_qp_falls_back_to_the_increment_law_and_says_so():
     """One qrqp iteration cannot solve a 10-step problem with active bounds: the fallback acts."""
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=0.3)
-    mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02)
-    us, diags = closed_loop(params, mpc, steps=60, max_iter=1)
-    fallback = diags[:, DIAGNOSTICS.index("qp_fallback")]
+    mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02, max_iter=1)
+    us, diags = closed_loop(params, mpc, steps=60)
+    fallback = diags["qp_fallback"]
     assert fallback.any()
     du = np.diff(np.concatenate([[0.0], us]))
     # The fallback is saturated to the same bounds (1e-12: clipping is exact up to one subtraction).
     assert np.abs(us).max() <= 0.3 + 1e-12 and np.abs(du).max() <= 0.02 + 1e-12
+
+
+def test_no_bound_at_1e30_is_no_bound():
+    """The FMU's stand-in for "none" (1e30) gives the run with infinite bounds, not a frozen u."""
+    params = law_parameters(Law.OSAC_PPC, 200.0)
+    mpc = MpcParameters(horizon=10, weight_increment=1e-3)
+    us, _ = closed_loop(params, mpc, steps=100)
+    stand_in, _ = closed_loop(dataclasses.replace(params, u_max=1e30), dataclasses.replace(mpc, du_max=1e30),
+                              steps=100)
+    assert np.abs(us).max() > 0.1
+    # 1e-9 of the control's range: the same QP with bounds 1e30 instead of inf, all inactive.
+    assert_allclose(stand_in / np.abs(us).max(), us / np.abs(us).max(), rtol=0, atol=1e-9)
+
+
+def test_a_reported_solution_off_its_active_set_is_refused():
+    """The acceptance test checks the multipliers too: an interior point with a multiplier that makes
+    stationarity hold (lam_x = -(H y + g)) is not optimal and must be refused."""
+    import casadi as ca
+
+    from controller_fmu.mpc_laws import qp_problem, qp_result_function
+
+    horizon, moves = 5, 3
+    F = np.linspace(0.1, 0.5, horizon)
+    G = np.tril(np.ones((horizon, horizon)))
+    inputs = [F, G, 1.0, 0.0, -10.0, 10.0, 0.5, -0.5, 0.5, 1.0, 0.0, 1e-3, np.zeros(moves)]
+    h, g, *_ = (np.asarray(v) for v in qp_problem(horizon, moves)(*inputs))
+    y = np.zeros(moves)  # interior: every bound is 0.5 away
+    s = np.concatenate([y, -(h @ y + g.ravel()), np.zeros(moves - 1)])
+    _, accepted, residual, _ = qp_result_function(horizon, moves)(*inputs, ca.DM(s))
+    assert float(accepted) == 0.0 and float(residual) > 1e-3
 
 
 @pytest.mark.parametrize("field, value", [("horizon", 0), ("weight_error", 0.0), ("weight_input", -1.0),

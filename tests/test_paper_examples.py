@@ -124,7 +124,8 @@ def test_bench_prints_one_row_per_law(capsys):
     start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
     mpc_rows = rows[start:start + len(MPC_HORIZONS)]
     assert [int(row[0]) for row in mpc_rows] == list(MPC_HORIZONS)
-    assert all(0 < float(row[1]) <= float(row[2]) and int(row[3]) >= 0 for row in mpc_rows)
+    # Fallbacks are counted over the 10 000 samples of the 10 s run.
+    assert all(0 < float(row[1]) <= float(row[2]) and 0 <= int(row[3]) <= 10_000 for row in mpc_rows)
 
 
 def test_plant_starts_at_rest_at_y0():

@@ -95,12 +95,26 @@ def test_native_fmu_law_4_equals_the_python_mpc_in_closed_loop(fmus):
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref, MPC)
     got = closed_loop_through_fmu(fmus[0], law, params, nominal, plant_model, y_ref, MPC)
     # 1e-9 of each signal's range: the same QP solved by qrqp compiled from CasADi's generated C and by
-    # CasADi's own qrqp; both stop on the same active set, so only the last linear solves differ.
+    # CasADi's own qrqp (equal to the last bit here; a compiler that contracts a*b+c into one rounding
+    # would change the last bits, which the closed loop carries on).
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9)
     u = got[:, 0]
     assert np.abs(u).max() <= params.u_max and np.abs(np.diff(np.r_[0.0, u])).max() <= MPC.du_max * (1 + 1e-12)
     assert np.abs(u).max() > 0.99 * params.u_max  # the bound is active somewhere, not just met
+
+
+def test_law_4_without_bounds_takes_the_fmu_stand_in_for_none(fmus):
+    """u_max and du_max at the FMU's 1e30 ("none") against the Python law with infinite bounds."""
+    law, params, nominal, plant_model, y_ref = MPC_CASE
+    params, mpc = replace(params, u_max=math.inf), replace(MPC, du_max=math.inf)
+    assert fmu_parameters(nominal, params, mpc)["du_max"] == 1e30
+    expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:201], mpc)
+    got = closed_loop_through_fmu(fmus[0], law, params, nominal, plant_model, y_ref[:201], mpc)
+    assert np.abs(expected[:, 0]).max() > 0.1  # the law acts
+    # 1e-9 of each signal's range: as above; the bounds, 1e30 or inf, are never active.
+    scale = np.maximum(1.0, np.abs(expected).max(axis=0))
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9)
 
 
 def test_law_4_falls_back_and_logs_when_the_qp_is_rejected(tmp_path, capsys):
@@ -109,13 +123,14 @@ def test_law_4_falls_back_and_logs_when_the_qp_is_rejected(tmp_path, capsys):
     capped = MpcParameters(horizon=FMU_MPC.horizon, moves=FMU_MPC.moves, max_iter=1)
     fmu = build_fmu(siso_fmu_spec(capped), tmp_path, tmp_path / "build")
     law, params, nominal, plant_model, y_ref = MPC_CASE
-    mpc = MpcParameters(horizon=capped.horizon, moves=capped.moves, weight_increment=1e-3, du_max=0.05, max_iter=1)
+    mpc = replace(MPC, max_iter=1)
     capsys.readouterr()
     got = closed_loop_through_fmu(fmu, law, params, nominal, plant_model, y_ref[:201], mpc)
     log = capsys.readouterr().out  # fmpy's logger prints the FMU's messages
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:201], mpc)
     fallbacks = int(got[:, 5].sum())
-    assert fallbacks >= 5
+    assert fallbacks > 0
+    assert_allclose(got[:, 5], expected[:, 5], rtol=0, atol=0)  # the same samples fall back
     assert log.count("the QP solution of law 4 was rejected") == fallbacks
     u = got[:, 0]
     assert np.abs(u).max() <= params.u_max and np.abs(np.diff(np.r_[0.0, u])).max() <= mpc.du_max * (1 + 1e-12)
