@@ -117,5 +117,4 @@ class MpcController(SisoController):
         self.diagnostic_names = mpc_laws.DIAGNOSTICS
 
     def _law(self, w: ca.DM):
-        # The QP as the FMU solves it: a failed solve leaves NaN, which the law refuses.
-        return self.function(self.state, w, self._p, mpc_laws.evaluate_stage(self.solve, self.state, w, self._p))
+        return self.function(self.state, w, self._p, self.solve(self.state, w, self._p))

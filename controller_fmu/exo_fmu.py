@@ -1,7 +1,9 @@
 """``PPCExoController.fmu``: the exoskeleton controllers of :mod:`controller_fmu.exo_laws`.
 
 One binary serves every mode: the Integer parameter ``mode`` (0 PID, 1 PID + FF,
-2 PID + FF + PPC) selects the law. Timing: the outputs are computed from the inputs
+2 PID + FF + PPC, 3 MPC + FF + PPC) selects the law. Mode 3's three QPs are the FMU's
+solve stage (solved once per sample, and only in mode 3); its horizons are fixed when the
+FMU is built (:func:`exo_fmu_spec`). Timing: the outputs are computed from the inputs
 of t_k and the current state when read (direct feedthrough, declared);
 ``fmi2DoStep(t_k, h)`` commits the state; ``h`` must equal the parameter ``T``.
 
@@ -11,8 +13,10 @@ Variables (i = 1 hip, 2 knee, 3 ankle): parameters ``mode``, ``T``, ``Kp[i]``,
 model of the feed-forward, ``nominal_m[1]`` and so on (the plant's names with the
 prefix ``nominal_``); inputs ``q_ref[i]``, ``q_ref_next[i]``, ``dq_ref_next[i]``,
 ``ddq_ref_next[i]``, ``q[i]``; outputs ``tau[i]``, ``e[i]``, ``rho[i]``,
-``bound_upper[i]``, ``bound_lower[i]``, ``outside_funnel[i]``, ``tau_ff[i]`` and
-``measurement_hold``.
+``bound_upper[i]``, ``bound_lower[i]``, ``outside_funnel[i]``, ``tau_ff[i]``,
+``measurement_hold`` and ``qp_fallback[i]``. Mode 3 adds the parameters of
+:func:`controller_fmu.exo_mpc.parameter_names` (joint models ``mpc_hip_a[j]``, ...,
+``dtau_max[i]``, the weights) and ``mpc_horizon``, ``mpc_moves`` (fixed at build).
 """
 
 from __future__ import annotations
@@ -24,18 +28,22 @@ import casadi as ca
 from fmu_builder import FmuSpec, FmuVariable
 from plant_fmu.sea_parameters import JOINT_NAMES
 
+from . import exo_mpc
 from .exo_laws import (
     CHECKS,
     DIAGNOSTICS,
     INPUTS,
+    SLOT_INDEX,
     STATE_SIZE,
     ExoControllerParameters,
+    ExoMode,
     exo_law_function,
     fmu_parameters,
     initial_state_function,
     parameter_check,
     PARAMETER_SLOTS,
 )
+from .mpc_laws import solution_size
 
 N = len(JOINT_NAMES)
 
@@ -52,22 +60,65 @@ HOLD_OUTPUT = ("measurement_hold", "1 if an input was NaN or infinite: tau(k-1) 
 
 
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
-def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters()) -> FmuSpec:
-    """The FMU specification of ``PPCExoController``, with ``params`` as the start values."""
-    x = ca.SX.sym("x", STATE_SIZE)
-    w = ca.SX.sym("w", len(INPUTS) * N)
-    p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    tau, x_next, diag = exo_law_function()(x, w, p)
+def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
+                 mpc: exo_mpc.ExoMpcParameters | None = exo_mpc.EXO_MPC) -> FmuSpec:
+    """The FMU specification of ``PPCExoController``, with ``params`` (and ``mpc``'s tuning) as the
+    start values and mode 3 built with ``mpc``'s horizon, control horizon and iteration cap.
+
+    ``mpc = None`` leaves mode 3 out: modes 0-2 alone, in CasADi SX, which the loop analysis of
+    :mod:`orchestration.stability` differentiates (a QP solution has no derivatives in CasADi).
+    """
+    sym = ca.SX if mpc is None else ca.MX
+    n_exo = len(PARAMETER_SLOTS)
+    mpc_names = () if mpc is None else exo_mpc.parameter_names()
+    n_p = n_exo + (0 if mpc is None else len(mpc_names) + 2)
+    x = sym.sym("x", STATE_SIZE if mpc is None else exo_mpc.mpc_state_size(mpc.moves))
+    w = sym.sym("w", len(INPUTS) * N)
+    p = sym.sym("p", n_p)
+    p_exo, p_mpc = p[:n_exo], p[n_exo:n_exo + len(mpc_names)]
+    tau, x_next_exo, diag = exo_law_function()(x[:STATE_SIZE], w, p_exo)
+    # Modes 0-2 leave mode 3's part of the state as it is and report no QP.
+    x_next = ca.vertcat(x_next_exo, x[STATE_SIZE:])
+    fallback = sym.zeros(N)
+    arguments = [x, w, p]
+    solve = None
+    if mpc is not None:
+        is_mpc = p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC)
+        n_s = N * solution_size(mpc.moves)
+        # The solve stage: the three QPs, solved only in mode 3 (short-circuited).
+        s = ca.if_else(is_mpc, exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_exo, p_mpc),
+                       ca.MX.zeros(n_s), True)
+        solve = ca.Function("exo_solve", [x, w, p], [s])
+        s_in = ca.MX.sym("s", n_s)
+        tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, s_in)
+        tau, x_next = ca.if_else(is_mpc, tau_3, tau), ca.if_else(is_mpc, x_next_3, x_next)
+        start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)
+        fallback = diag_3[start:start + N]  # zero outside mode 3: no QP there, so none rejected
+        fallback = ca.if_else(is_mpc, fallback, ca.DM.zeros(N))
+        arguments.append(s_in)
     blocks = [tau] + [diag[DIAGNOSTICS.index(source) * N:(DIAGNOSTICS.index(source) + 1) * N]
                       for _, _, _, source in OUTPUTS[1:]]
-    y = ca.vertcat(*blocks, diag[DIAGNOSTICS.index("measurement_hold") * N])
+    y = ca.vertcat(*blocks, diag[DIAGNOSTICS.index("measurement_hold") * N],
+                   *([] if mpc is None else [fallback]))
 
-    start = fmu_parameters(params)
+    start_values = fmu_parameters(params)
     variables = []
     for index, slot in enumerate(PARAMETER_SLOTS):
-        value = int(start[slot.name]) if slot.type == "Integer" else start[slot.name]
+        value = int(start_values[slot.name]) if slot.type == "Integer" else start_values[slot.name]
+        maximum = slot.maximum if mpc is not None or slot.name != "mode" else int(ExoMode.PID_FF_PPC)
         variables.append(FmuVariable(slot.name, "parameter", index, slot.description, unit=slot.unit, start=value,
-                                     type=slot.type, minimum=slot.minimum, maximum=slot.maximum))
+                                     type=slot.type, minimum=slot.minimum, maximum=maximum))
+    if mpc is not None:
+        values = exo_mpc.parameter_vector(mpc)
+        for k, name in enumerate(mpc_names):
+            description, unit, minimum = exo_mpc.parameter_description(name)
+            variables.append(FmuVariable(name, "parameter", n_exo + k, description, unit=unit, start=float(values[k]),
+                                         minimum=minimum))
+        for k, (name, value, meaning) in enumerate((("mpc_horizon", mpc.horizon, "prediction horizon N"),
+                                                    ("mpc_moves", mpc.moves, "control horizon M"))):
+            variables.append(FmuVariable(name, "parameter", n_exo + len(mpc_names) + k,
+                                         f"mode 3: {meaning} (samples), fixed when the FMU is built", start=value,
+                                         type="Integer", minimum=value, maximum=value))
     for block, (name, meaning, unit) in enumerate(INPUTS):
         variables += [FmuVariable(f"{name}[{i + 1}]", "input", block * N + i, f"{joint}: {meaning}", unit=unit)
                       for i, joint in enumerate(JOINT_NAMES)]
@@ -75,17 +126,34 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters()) ->
         variables += [FmuVariable(f"{name}[{i + 1}]", "output", block * N + i, f"{joint}: {description}",
                                   unit=unit) for i, joint in enumerate(JOINT_NAMES)]
     variables.append(FmuVariable(HOLD_OUTPUT[0], "output", len(OUTPUTS) * N, HOLD_OUTPUT[1]))
+    warnings = ()
+    if mpc is not None:
+        variables += [FmuVariable(f"qp_fallback[{i + 1}]", "output", len(OUTPUTS) * N + 1 + i,
+                                  f"{joint}: mode 3: 1 if the QP solution was rejected and the joint took mode 2's "
+                                  "torque, clipped to the bounds (also logged as a warning)")
+                      for i, joint in enumerate(JOINT_NAMES)]
+        warnings = tuple((f"qp_fallback[{i + 1}]", f"{joint}: the QP solution of mode 3 was rejected: mode 2's "
+                          "torque, clipped to the bounds, was applied") for i, joint in enumerate(JOINT_NAMES))
+    zeros = ca.DM.zeros(x.numel() - STATE_SIZE)
+    p_init = sym.sym("p", n_p)
+    initial = ca.Function("exo_initial", [p_init], [ca.vertcat(initial_state_function()(p_init[:n_exo]), zeros)])
+    check = sym.sym("p", n_p)
+    violated = parameter_check()(check[:n_exo])
+    messages = tuple(message for _, message in CHECKS)
+    if mpc is not None:
+        violated = ca.vertcat(violated, exo_mpc.parameter_check()(check[n_exo:n_exo + len(mpc_names)]))
+        messages += exo_mpc.CHECK_MESSAGES
     return FmuSpec(
         model_name="PPCExoController",
         description="Exoskeleton controllers: incremental PID, + dynamics feed-forward, + prescribed performance "
-                    "(Zhang et al. 2025, Eq. 33-36)",
-        update=ca.Function("exo_update", [x, w, p], [x_next]),
-        output=ca.Function("exo_output", [x, w, p], [y]),
-        initial=initial_state_function(),
+                    "(Zhang et al. 2025, Eq. 33-36), and MPC + dynamics + PPC",
+        update=ca.Function("exo_update", arguments, [x_next]),
+        output=ca.Function("exo_output", arguments, [y]),
+        initial=initial,
         step_size=params.T, step_size_parameter="T", exact_step=True, feedthrough=True,
         output_variability="discrete", variables=tuple(variables),
-        parameter_check=parameter_check(), check_messages=tuple(message for _, message in CHECKS),
-        documentation=_DOCUMENTATION,
+        parameter_check=ca.Function("exo_check", [check], [violated]), check_messages=messages,
+        documentation=_DOCUMENTATION, solve=solve, warning_outputs=warnings,
     )
 
 

@@ -4,9 +4,10 @@ Three modes share one incremental law per joint (i = 1 hip, 2 knee, 3 ankle):
 
 * ``PID`` (0): the incremental PID of Eq. 36;
 * ``PID_FF`` (1): Eq. 36 plus the dynamics feed-forward of Eq. 33 on the nominal model;
-* ``PID_FF_PPC`` (2): mode 1 plus the prescribed-performance part of Eq. 34-35.
-
-Mode 3 is kept for an MPC linear part.
+* ``PID_FF_PPC`` (2): mode 1 plus the prescribed-performance part of Eq. 34-35;
+* ``MPC_FF_PPC`` (3): an MPC per joint instead of the PID, with the feed-forward and the
+  PPC part (:mod:`controller_fmu.exo_mpc`; its fallback is mode 2, which this module
+  computes in mode 3 too).
 
 Reading of the equations (stated because the sources available give them only
 in summary; see README, "Reconstruction")
@@ -112,6 +113,7 @@ class ExoMode(enum.IntEnum):
     PID = 0  #: incremental PID, Eq. 36
     PID_FF = 1  #: PID + dynamics feed-forward, Eq. 33
     PID_FF_PPC = 2  #: PID + dynamics + prescribed performance, Eq. 34-35
+    MPC_FF_PPC = 3  #: MPC + dynamics + prescribed performance (controller_fmu.exo_mpc)
 
 
 #: Inputs, each per joint, in this order: (name, meaning, unit).
@@ -164,7 +166,8 @@ class ParameterSlot:
 
 def _slots() -> tuple[ParameterSlot, ...]:
     slots = [ParameterSlot("mode", "", "0 PID (Eq. 36), 1 PID + feed-forward (Eq. 33), "
-                           "2 PID + feed-forward + PPC (Eq. 34-35); 3 is reserved", "Integer", 0, 2),
+                           "2 PID + feed-forward + PPC (Eq. 34-35), 3 MPC + feed-forward + PPC", "Integer", 0,
+                           int(ExoMode.MPC_FF_PPC)),
              ParameterSlot("T", "s", "sample time; the communication step must equal it")]
     for name, unit, description in JOINT_PARAMETERS:
         slots += [ParameterSlot(f"{name}[{i + 1}]", unit, f"{joint}: {description}")
@@ -232,7 +235,7 @@ class ExoControllerParameters:
         try:
             object.__setattr__(self, "mode", ExoMode(self.mode))
         except ValueError:
-            raise ValueError(f"mode = {self.mode!r}: expected one of {[m.name for m in ExoMode]} (0..2)") from None
+            raise ValueError(f"mode = {self.mode!r}: expected one of {[m.name for m in ExoMode]} (0..3)") from None
         for name, _, _ in JOINT_PARAMETERS:
             values = tuple(getattr(self, name))
             if len(values) != N:
@@ -273,7 +276,7 @@ def initial_state(params: ExoControllerParameters) -> np.ndarray:
     return np.asarray(initial_state_function()(parameter_vector(params))).ravel()
 
 
-def _named(p: ca.SX) -> dict[str, ca.SX]:
+def named_parameters(p) -> dict:
     """Per-joint parameters as 3-vectors, scalars as themselves."""
     P = {"mode": p[SLOT_INDEX["mode"]], "T": p[SLOT_INDEX["T"]]}
     for name, _, _ in JOINT_PARAMETERS:
@@ -333,7 +336,7 @@ def parameter_check() -> ca.Function:
 def initial_state_function() -> ca.Function:
     """``x0(p)``: at rest, funnel at rho_0, PID part tau_0, no feed-forward yet."""
     p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    P = _named(p)
+    P = named_parameters(p)
     zeros = ca.SX.zeros(N)
     return ca.Function("exo_initial", [p], [ca.vertcat(0.0, P["rho_0"], zeros, zeros, zeros, P["tau_0"], zeros)])
 
@@ -349,7 +352,7 @@ def exo_law_function() -> ca.Function:
     x = ca.SX.sym("x", STATE_SIZE)
     w = ca.SX.sym("w", len(INPUTS) * N)
     p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    P = _named(p)
+    P = named_parameters(p)
     started, rho = x[0], x[1:1 + N]
     eps_1, eps_2, E_1, tau_1, ff_1 = (x[1 + k * N:1 + (k + 1) * N] for k in range(1, 6))
 
@@ -365,7 +368,8 @@ def exo_law_function() -> ca.Function:
     theta, inside = error_ratio(e, rho, P["chi_upper_0"], P["chi_lower_0"])
     Theta = 1.0 + reaching_law(theta - 1.0, P["ppc_q"] * P["T"])
     E_star = desired_next_error(Theta, rho_next, P["chi_upper_0"], P["chi_lower_0"])
-    E_used = ca.if_else(P["mode"] == int(ExoMode.PID_FF_PPC), E_star, ca.DM.zeros(N))
+    # Mode 3 computes mode 2 as its fallback.
+    E_used = ca.if_else(P["mode"] >= int(ExoMode.PID_FF_PPC), E_star, ca.DM.zeros(N))
 
     eps = q_ref_next - q
     eps_prev = ca.if_else(started, eps_1, eps)

@@ -220,26 +220,22 @@ def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
     """``qp_solve(*QP_INPUTS) -> s``: qrqp on :func:`qp_problem`, capped at ``max_iter`` iterations;
     ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
 
-    When qrqp does not report success, the generated C returns an error code before writing ``s``
-    (the FMU wrappers and the C library then leave NaN there) and a call from Python raises
-    (:func:`evaluate_stage` turns that into the same NaN). A reported success is not trusted:
-    :func:`qp_result_function` judges ``s`` itself."""
+    A reported success is not trusted: :func:`qp_result_function` judges ``s`` itself. When qrqp
+    does not report success (iteration cap, no search direction), the generated C returns an
+    error code before writing ``s``, so the FMU wrappers and the C library leave NaN there and
+    the law falls back; from Python, qrqp's last iterate comes back and the acceptance test
+    judges it. (A failure that raised in Python instead would make CasADi print every input of
+    the QP to the process's standard output.) The two agree on every run of the tests and the
+    paper; they can differ at a sample where qrqp stops without success at an acceptable point.
+    """
     symbols = _qp_symbols(horizon, moves)
     h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
     qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
                   {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
-                   "error_on_fail": True})
+                   "error_on_fail": False})
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
                        [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
-
-
-def evaluate_stage(solve: ca.Function, *arguments) -> np.ndarray:
-    """A solve stage evaluated from Python as the FMU wrappers evaluate it: NaN if it fails."""
-    try:
-        return np.asarray(solve(*arguments)).ravel()
-    except RuntimeError:
-        return np.full(solve.size1_out(0), np.nan)
 
 
 @functools.lru_cache(maxsize=None)

@@ -120,15 +120,10 @@ class CasadiSlave(Fmi2Slave):
         return root
 
     def _arguments(self, x: np.ndarray) -> list:
-        """The arguments of output and update at x: x, u, p and, with a solve stage, its result
-        (NaN where the stage fails, as the native wrapper leaves it)."""
+        """The arguments of output and update at x: x, u, p and, with a solve stage, its result."""
         if not self.staged:
             return [x, self.u, self.p]
-        try:
-            solution = np.asarray(self._solve(x, self.u, self.p)).ravel()
-        except RuntimeError:
-            solution = np.full(self._solve.size1_out(0), np.nan)
-        return [x, self.u, self.p, solution]
+        return [x, self.u, self.p, np.asarray(self._solve(x, self.u, self.p)).ravel()]
 
     def _evaluated(self) -> tuple[list, np.ndarray]:
         """(arguments, outputs) at the current state and inputs, evaluated once until one changes."""

@@ -14,7 +14,7 @@ MPC's QP) gives it as a fourth function, evaluated once per state and input::
     y      = output(x, u, p, s)
     x_next = update(x, u, p, s)
 
-The wrappers ignore the return code of ``solve`` and fill ``s`` with NaN before
+The native wrappers ignore the return code of ``solve`` and fill ``s`` with NaN before
 calling it, so that a solver that gives up leaves NaN for the model to detect
 (CasADi's generated C of a failing QP solver returns an error code, which would
 otherwise stop every function that calls it).

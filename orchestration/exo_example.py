@@ -19,7 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller_fmu.exo_laws import DIAGNOSTICS, ExoControllerParameters, exo_law_function, initial_state, parameter_vector
+from controller_fmu.exo_laws import DIAGNOSTICS, ExoControllerParameters, ExoMode, exo_law_function, initial_state
+from controller_fmu.exo_laws import parameter_vector
+from controller_fmu.exo_mpc import EXO_MPC, ExoMpcController, ExoMpcParameters
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import JOINT_NAMES, TRUE_PLANT, SeaParameters
@@ -57,8 +59,10 @@ class ExoRun:
 
 
 def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
-                 gait: GaitParameters = GaitParameters(), leg: SeaParameters = TRUE_PLANT) -> ExoRun:
-    """Run the controller ``params`` on the leg ``leg`` along ``gait`` for ``duration`` (s)."""
+                 gait: GaitParameters = GaitParameters(), leg: SeaParameters = TRUE_PLANT,
+                 mpc: ExoMpcParameters = EXO_MPC) -> ExoRun:
+    """Run the controller ``params`` on the leg ``leg`` along ``gait`` for ``duration`` (s); mode 3
+    with ``mpc``."""
     n = round(duration / params.T)
     if n < 1 or abs(n * params.T - duration) > 1e-9 * duration:
         raise ValueError(f"duration = {duration!r}: expected a whole number of samples T = {params.T!r} s")
@@ -66,7 +70,14 @@ def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
     q_ref, dq_ref, ddq_ref = evaluate(gait, t)
     p_leg = plant_vector(dataclasses.replace(leg, q_0=tuple(float(v) for v in q_ref[0])))
     x_leg = np.asarray(sea_initial_state()(p_leg)).ravel()
-    law, p, x = exo_law_function(), parameter_vector(params), initial_state(params)
+    if params.mode == ExoMode.MPC_FF_PPC:
+        step_law = ExoMpcController(params, mpc).step
+    else:
+        law, p, state = exo_law_function(), parameter_vector(params), [initial_state(params)]
+
+        def step_law(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            tau, state[0], diag = law(state[0], w, p)
+            return np.asarray(tau).ravel(), np.asarray(diag).ravel()
     step = sea_step()
     slots = {name: DIAGNOSTICS.index(name) * N for name in ("e", "rho", "bound_upper", "bound_lower",
                                                              "tau_ff", "outside_funnel")}
@@ -77,8 +88,7 @@ def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
         if not np.all(np.isfinite(x_leg)) or np.max(np.abs(q)) > DIVERGENCE_LIMIT:
             diverged_at = float(t[k])
             break
-        tau, x, diag = law(x, np.concatenate([q_ref[k], q_ref[k + 1], dq_ref[k + 1], ddq_ref[k + 1], q]), p)
-        tau, diag = np.asarray(tau).ravel(), np.asarray(diag).ravel()
+        tau, diag = step_law(np.concatenate([q_ref[k], q_ref[k + 1], dq_ref[k + 1], ddq_ref[k + 1], q]))
         rows["q_ref"].append(q_ref[k])
         rows["q"].append(q)
         rows["tau"].append(tau)

@@ -123,7 +123,7 @@ def exo_loop(controller_params: ExoControllerParameters, posture: np.ndarray,
 @functools.lru_cache(maxsize=None)
 def _exo_system(T: float) -> CoupledSystem:
     """The controller and the SEA leg coupled once, both parameter vectors left symbolic."""
-    plant, controller = sea_fmu_spec(), exo_fmu_spec()
+    plant, controller = sea_fmu_spec(), exo_fmu_spec(mpc=None)  # modes 0-2: the SX functions
     connections = [Connection("controller", f"tau[{i + 1}]", "plant", f"tau_cmd[{i + 1}]") for i in range(N)] + \
                   [Connection("plant", f"q[{i + 1}]", "controller", f"q[{i + 1}]") for i in range(N)]
     return couple({"plant": plant, "controller": controller}, connections,

@@ -174,7 +174,7 @@ def test_non_finite_input_holds_the_torque_and_is_flagged():
     ("ppc_q", (100.0, 2000.0, 100.0), "ppc_q[2]: expected 0 < ppc_q * T < 1"),
     ("Kd", (0.0, -1.0, 0.0), "Kd[2]: expected Kd >= 0"),
     ("Kp", (300.0, 300.0), "Kp = (300.0, 300.0): expected 3 values"),
-    ("mode", 3, "mode = 3: expected one of"),
+    ("mode", 4, "mode = 4: expected one of"),
 ])
 def test_bad_parameters_raise_naming_the_field(field, value, message):
     with pytest.raises(ValueError) as error:
@@ -220,7 +220,7 @@ def test_linearization_matches_the_generic_coupling():
     system, x_op, e_op, p_plant = exo_loop(params, q, velocity=v)
     connections = [Connection("controller", f"tau[{i}]", "plant", f"tau_cmd[{i}]") for i in (1, 2, 3)] + \
                   [Connection("plant", f"q[{i}]", "controller", f"q[{i}]") for i in (1, 2, 3)]
-    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec()}, connections,
+    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec(mpc=None)}, connections,
                      {"plant": p_plant, "controller": parameter_vector(params)}, params.T)
     expected = linearization(numeric, x_op, e_op)
     got = linearization(system, x_op, e_op, p_plant, parameter_vector(params))

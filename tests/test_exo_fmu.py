@@ -13,7 +13,8 @@ from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
 from controller_fmu.exo_fmu import exo_fmu_spec
-from controller_fmu.exo_laws import ExoControllerParameters, ExoMode, exo_law_function, fmu_parameters
+from controller_fmu.exo_laws import ExoMode, exo_law_function, fmu_parameters
+from controller_fmu.exo_mpc import ExoMpcController
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from fmu_builder import build_fmu
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
@@ -45,16 +46,33 @@ def gait_rows(n):
     return np.hstack([q[:-1], q[1:], dq[1:], ddq[1:]])
 
 
+def leg_at_the_gait_start():
+    """The true leg's parameters, at rest at the reference's first posture."""
+    q_0 = evaluate(GaitParameters(), np.zeros(1))[0][0]
+    return plant_vector(dataclasses.replace(TRUE_PLANT, q_0=tuple(float(v) for v in q_0)))
+
+
+def python_law(params):
+    """One sample of the controller from Python: ``step(w) -> (tau, diag)``, the state kept inside."""
+    if params.mode == ExoMode.MPC_FF_PPC:
+        return ExoMpcController(params).step
+    law, p, state = exo_law_function(), parameter_vector(params), [initial_state(params)]
+
+    def step(w):
+        tau, state[0], diag = law(state[0], w, p)
+        return np.asarray(tau).ravel(), np.asarray(diag).ravel()
+    return step
+
+
 def closed_loop_in_python(params, n):
     """The CasADi law and the plant's CasADi step in one plain loop: tau, e, rho, bounds per sample."""
-    law, p, x = exo_law_function(), parameter_vector(params), initial_state(params)
-    p_plant = plant_vector(TRUE_PLANT)
+    step = python_law(params)
+    p_plant = leg_at_the_gait_start()
     x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
     rows = []
     for reference in gait_rows(n):
-        tau, x, diag = law(x, np.concatenate([reference, x_plant[:3]]), p)
-        diag = np.asarray(diag).ravel()
-        rows.append(np.concatenate([np.asarray(tau).ravel(), diag[:12]]))
+        tau, diag = step(np.concatenate([reference, x_plant[:3]]))
+        rows.append(np.concatenate([tau, diag[:12]]))
         x_plant = np.asarray(sea_step()(x_plant, tau, p_plant)).ravel()
     return np.array(rows)
 
@@ -62,7 +80,7 @@ def closed_loop_in_python(params, n):
 def closed_loop_through_fmu(fmu, params, n):
     """The FMU as controller of the Python plant, Gauss-Seidel: tau(k) read from the inputs of t_k."""
     slave = Slave(fmu, "controller", fmu_parameters(params)).start()
-    p_plant = plant_vector(TRUE_PLANT)
+    p_plant = leg_at_the_gait_start()
     x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
     rows = []
     try:
@@ -90,8 +108,9 @@ def test_native_fmu_equals_the_python_law_on_the_sea_leg(fmus, mode):
     expected = closed_loop_in_python(params, 400)
     got = closed_loop_through_fmu(fmus[0], params, 400)
     # 1e-12 of each signal's range: the same CasADi expressions in compiled C; tau reaches O(10) N.m.
+    # 1e-9 in mode 3: its QPs are solved by qrqp's generated C against CasADi's own qrqp.
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
-    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9 if mode == ExoMode.MPC_FF_PPC else 1e-12)
 
 
 def test_pythonfmu_twin_equals_the_python_law(fmus):
@@ -185,7 +204,8 @@ def test_invalid_parameters_are_refused_naming_the_parameter(fmus, parameters, n
     assert f"fmi2ExitInitializationMode: {name}: " in log and "expected" in log, log
 
 
-@pytest.mark.parametrize("parameters", [{"mode": 3}, {"nominal_m[1]": -1.0}, {"nominal_coupling": 2}])
+@pytest.mark.parametrize("parameters", [{"mode": 4}, {"nominal_m[1]": -1.0}, {"nominal_coupling": 2}, {"mpc_horizon": 5},
+                                        {"dtau_max[2]": 0.0}])
 def test_out_of_range_parameters_are_refused(fmus, parameters):
     slave = Slave(fmus[0], "range", parameters)
     with pytest.raises(FMICallException):  # when set, or at the latest at fmi2ExitInitializationMode

@@ -11,14 +11,13 @@ import pytest
 from numpy.testing import assert_allclose
 
 from controller_fmu.exo_fmu import exo_fmu_spec
-from controller_fmu.exo_laws import ExoMode, exo_law_function, initial_state, parameter_vector
+from controller_fmu.exo_laws import ExoMode
 from controller_fmu.siso_fmu import fmu_parameters, siso_fmu_spec
 from fmu_builder import build_fmu
 from fmu_builder.c_export import export_c_library
 from plant_fmu.arx import ArxPlant
 from plant_fmu.sea_model import sea_initial_state, sea_step
-from plant_fmu.sea_parameters import TRUE_PLANT, parameter_vector as plant_vector
-from test_exo_fmu import REMEDY, gait_rows
+from test_exo_fmu import REMEDY, gait_rows, leg_at_the_gait_start, python_law
 from test_siso_fmu import CASES, MPC, MPC_CASE, closed_loop_in_python
 
 # What the core may take from outside: libm, nothing of libc (no malloc, free, printf, memcpy...).
@@ -226,14 +225,14 @@ def test_core_cross_compiles_for_cortex_m7(libraries, model):
 def test_exported_exo_library_equals_python_on_the_sea_leg(libraries, mode):
     """The Python closed loop's inputs (gait, SEA leg) replayed into the C library give the Python outputs."""
     params = dataclasses.replace(REMEDY, mode=mode)
-    law, p, x = exo_law_function(), parameter_vector(params), initial_state(params)
-    p_plant = plant_vector(TRUE_PLANT)
+    step = python_law(params)
+    p_plant = leg_at_the_gait_start()
     x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
     lines, expected = [], []
     for reference in gait_rows(400):
         w = np.concatenate([reference, x_plant[:3]])
-        tau, x, diag = law(x, w, p)
-        expected.append(np.concatenate([np.asarray(tau).ravel(), np.asarray(diag).ravel()[:12]]))
+        tau, diag = step(w)
+        expected.append(np.concatenate([tau, diag[:12]]))
         lines.append(" ".join(repr(float(v)) for v in w))
         x_plant = np.asarray(sea_step()(x_plant, tau, p_plant)).ravel()
     arguments = [str(int(mode))] + [repr(v) for v in params.Kp + params.Ki + params.Kd]
@@ -242,7 +241,8 @@ def test_exported_exo_library_equals_python_on_the_sea_leg(libraries, mode):
     got, expected = np.loadtxt(output.splitlines()), np.array(expected)
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     # 1e-12 of each signal's range: the same expressions compiled; inputs passed as 17-digit decimals.
-    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
+    # 1e-9 in mode 3: its QPs are solved by qrqp's generated C against CasADi's own qrqp.
+    assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9 if mode == ExoMode.MPC_FF_PPC else 1e-12)
 
 
 def test_exo_init_refuses_bad_parameters_naming_them(libraries):

@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from controller_fmu.siso_laws import Law
 from orchestration.coupled_system import Connection, couple
-from orchestration.paper_examples import EXAMPLE2_NOMINAL, PLANT, law_parameters, paper_runs
+from orchestration.paper_examples import PLANT, law_parameters, paper_runs
 from orchestration.paper_report import simulate_paper_run
 from orchestration.stability import siso_loop_radius
 

@@ -1,0 +1,356 @@
+"""Mode 3 of the exoskeleton controller: MPC + feed-forward + PPC, per joint, in CasADi.
+
+Remark 1 of Zhang et al. (2025) lets the PPC law's linear part be any model-based
+controller. Here the PID of modes 0-2 is replaced, joint by joint, by the bounded MPC
+step of :mod:`controller_fmu.mpc_laws`; the feed-forward of Eq. 33 and the PPC part
+(the desired next error E*(k+1)) are those of mode 2 (:mod:`controller_fmu.exo_laws`).
+
+Joint model (a derivation: the paper gives none for an MPC)
+-----------------------------------------------------------
+The feed-forward ``tau_ff`` is the spring torque the nominal model needs along the
+reference; the MPC acts on what is left, ``tau_fb = tau - tau_ff``, and on the deviation
+``y = q - q_ref``. Per joint the model is the SEA joint linearized and decoupled from the
+others (the feed-forward carries gravity, the coupling and the reference's own motion),
+with the link inertia ``J = H_ii`` of the nominal model at the gait's mean posture:
+
+    J ddq          = K (theta - q) + D (dtheta - dq) - b_q dq                 (link)
+    B ddtheta      = tau_m - K (theta - q) - D (dtheta - dq) - b_m dtheta     (rotor, B = J_m N^2)
+    T_c dtau_m/dt  = (1 + K_t) tau_cmd - K_t K (theta - q) - B_d (dtheta - dq) - tau_m   (drive)
+
+five states, input ``tau_cmd``, output ``q`` (motor side referred to the link; Coulomb
+friction left out). Discretized with a zero-order hold at T, its transfer function is
+an ARX model of order (5, 5) (:func:`joint_models`); the MPC predicts with it in increments,
+like the SISO laws, so a slowly varying model error acts as a constant perturbation.
+The drive is why: a double integrator on H_ii alone (the drive ideal) gave a loop that
+left the gait within 0.2-0.7 s for every tuning tried, even with an exact QP solver. The
+ankle's rotor, B = 0.115 kg m^2, outweighs its link, 0.0084 kg m^2, fourteen times, and
+the torque loop is 15 Hz.
+
+The target of ``y(k+1)`` is ``-E*(k+1)`` (``e = -y`` is to reach E*), held over the horizon.
+
+Bounds: ``|tau(k)| <= tau_max`` and ``|tau(k) - tau(k-1)| <= dtau_max``. In the MPC's
+input ``u = tau_fb`` they are ``-tau_max - tau_ff <= u <= tau_max - tau_ff`` and, for the
+first increment, ``|du(k) + tau_ff(k) - tau_ff(k-1)| <= dtau_max``, the feed-forward held
+over the horizon. Before the first sample the torque is taken as ``tau_0 + tau_ff(0)``:
+the controller takes over a leg its feed-forward holds. The applied torque is clipped to
+both bounds (a no-op for an accepted QP solution, which meets them to 1e-6), and so is
+the fallback.
+
+Fallback: if a joint's QP solution is rejected (:func:`~controller_fmu.mpc_laws.qp_result_function`),
+the joint takes mode 2's torque (PID + FF + PPC, whose incremental form continues from the
+applied torque), clipped to the bounds; ``qp_fallback[i]`` is 1.
+
+State: the state of :mod:`controller_fmu.exo_laws` (in which ``tau(k-1)`` is the applied
+torque), then per joint ``y(k-1)``, ``dy(k-1..k-4)``, ``dtau_fb(k-1..k-4)`` and the warm
+start ``du(k-1..k+M-2)``.
+
+===============  ==============================================  ============
+parameter        meaning                                         unit
+===============  ==============================================  ============
+``horizon``      prediction horizon N                            samples
+``moves``        control horizon M                               samples
+``dtau_max``     rate bound per sample                           N.m
+``w_e``          weight on the predicted deviation               1/rad^2
+``w_u``          weight on tau_fb                                1/(N.m)^2
+``w_du``         weight on the increment of tau_fb               1/(N.m)^2
+``models``       per joint ARX model, y in rad per u in N.m      -
+===============  ==============================================  ============
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.signal import cont2discrete, ss2tf
+
+from plant_fmu.arx import ArxModel, shift_history
+from plant_fmu.gait_reference import GaitParameters, evaluate
+from plant_fmu.sea_model import sea_inertia
+from plant_fmu.sea_parameters import JOINT_NAMES, NOMINAL_MODEL, SeaParameters
+from plant_fmu.sea_parameters import parameter_vector as sea_parameter_vector
+
+from .exo_laws import DIAGNOSTICS as EXO_DIAGNOSTICS
+from .exo_laws import INPUTS, N, PARAMETER_SLOTS, STATE_SIZE, ExoControllerParameters, exo_law_function
+from .exo_laws import initial_state as exo_initial_state
+from .exo_laws import named_parameters
+from .exo_laws import parameter_vector as exo_parameter_vector
+from .mpc_laws import prediction_matrices, qp_result_function, qp_solve_function, solution_size
+
+#: Order (na = nb) of each joint's ARX model.
+JOINT_ORDER = 5
+#: Diagnostics of mode 3: those of the other modes, then per joint the MPC's own.
+DIAGNOSTICS = tuple(EXO_DIAGNOSTICS) + ("qp_fallback", "qp_residual", "qp_violation")
+#: Per-joint tuning of mode 3, in the order of its parameter vector (after the models): (name, unit, meaning).
+JOINT_TUNING = (("dtau_max", "N.m", "rate bound |tau(k) - tau(k-1)| <= dtau_max per sample, > 0"),
+                ("mpc_weight_error", "", "MPC weight w_e on the predicted deviation q - q_ref, > 0, in 1/rad^2"),
+                ("mpc_weight_input", "", "MPC weight w_u on tau_fb = tau - tau_ff, >= 0, in 1/(N.m)^2"),
+                ("mpc_weight_increment", "", "MPC weight w_du on the increment of tau_fb, >= 0, in 1/(N.m)^2"))
+
+
+def joint_models(nominal: SeaParameters = NOMINAL_MODEL, posture: np.ndarray | None = None,
+                 T: float = 1e-3) -> tuple[ArxModel, ...]:
+    """Per joint, the ARX model (order 5, 5) of the module docstring: ``q`` (rad) per ``tau_cmd``
+    (N.m), zero-order hold at ``T`` (s), link inertia ``H_ii`` of ``nominal`` at ``posture``
+    (rad; default the mean of one gait cycle)."""
+    if posture is None:
+        gait = GaitParameters()
+        posture = evaluate(gait, np.arange(0.0, gait.period, T) + gait.ramp_time)[0].mean(axis=0)
+    H = np.asarray(sea_inertia()(np.asarray(posture, dtype=float), sea_parameter_vector(nominal))[0])
+    joints, drive = nominal.joints, nominal.drive
+    models = []
+    for i in range(N):
+        J, B, K, D = H[i, i], joints.J_m[i] * joints.N[i] ** 2, joints.K[i], joints.D[i]
+        K_t, B_d, T_c = drive.K_t[i], drive.B_d[i], drive.T_c
+        # States q, dq, theta, dtheta, tau_m.
+        A = np.array([[0.0, 1.0, 0.0, 0.0, 0.0],
+                      [-K / J, -(D + joints.b_q[i]) / J, K / J, D / J, 0.0],
+                      [0.0, 0.0, 0.0, 1.0, 0.0],
+                      [K / B, D / B, -K / B, -(D + joints.b_m[i]) / B, 1.0 / B],
+                      [K_t * K / T_c, B_d / T_c, -K_t * K / T_c, -B_d / T_c, -1.0 / T_c]])
+        b = np.array([[0.0], [0.0], [0.0], [0.0], [(1.0 + K_t) / T_c]])
+        c = np.array([[1.0, 0.0, 0.0, 0.0, 0.0]])
+        Ad, Bd, Cd, Dd, _ = cont2discrete((A, b, c, np.zeros((1, 1))), T, method="zoh")
+        numerator, denominator = ss2tf(Ad, Bd, Cd, Dd)
+        numerator, denominator = numerator.ravel() / denominator[0], denominator / denominator[0]
+        models.append(ArxModel(tuple(denominator[1:]), tuple(numerator[1:])))
+    return tuple(models)
+
+
+@dataclass(frozen=True)
+class ExoMpcParameters:
+    """Mode 3's MPC, per joint (hip, knee, ankle).
+
+    Attributes
+    ----------
+    horizon, moves : int
+        N (1..200) and M (1..N), samples; fixed when an FMU is built.
+    max_iter : int
+        qrqp's iteration cap, >= 1; fixed when an FMU is built.
+    dtau_max, mpc_weight_error, mpc_weight_input, mpc_weight_increment : tuple of 3 float
+        :data:`JOINT_TUNING`.
+    models : tuple of 3 ArxModel
+        The joint models, orders up to 5 (:func:`joint_models` by default).
+
+    Defaults (ASSUMED, tuned on 2 s of the remedy run of Example 3): N = 40 (at N = 10, 20
+    and 30 the hip drifted off the gait), w_du = 1e-5 at the hip and 1e-4 at knee and ankle
+    (1e-5 there let the torque chatter; 1e-4 at the hip let it drift), dtau_max = 3 N.m per
+    sample (3 kN.m/s).
+    """
+
+    horizon: int = 40
+    moves: int = 3
+    max_iter: int = 100
+    dtau_max: tuple[float, float, float] = (3.0, 3.0, 3.0)
+    mpc_weight_error: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    mpc_weight_input: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mpc_weight_increment: tuple[float, float, float] = (1e-5, 1e-4, 1e-4)
+    models: tuple[ArxModel, ...] = field(default_factory=joint_models)
+
+    def __post_init__(self) -> None:
+        for name, low, high in (("horizon", 1, 200), ("moves", 1, self.horizon), ("max_iter", 1, 10_000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise ValueError(f"{name} = {value!r}: expected an integer in {low}..{high}")
+        for name, _, _ in JOINT_TUNING:
+            values = tuple(getattr(self, name))
+            if len(values) != N or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                                       for v in values):
+                raise ValueError(f"{name} = {values!r}: expected {N} finite numbers ({', '.join(JOINT_NAMES)})")
+            object.__setattr__(self, name, tuple(float(v) for v in values))
+        if len(self.models) != N or any(not isinstance(m, ArxModel) or m.na > JOINT_ORDER or m.nb > JOINT_ORDER
+                                        for m in self.models):
+            raise ValueError(f"models: expected {N} ArxModel of orders up to {JOINT_ORDER}")
+        # The conditions the FMU checks at fmi2ExitInitializationMode: one source.
+        violated = np.asarray(parameter_check()(parameter_vector(self))).ravel()
+        for flag, message in zip(violated, CHECK_MESSAGES):
+            if flag:
+                raise ValueError(message)
+
+
+
+
+def parameter_names() -> tuple[str, ...]:
+    """FMU names of mode 3's parameter vector: the models, then :data:`JOINT_TUNING` per joint."""
+    names = [f"mpc_{joint}_{c}[{j}]" for c in ("a", "b") for joint in JOINT_NAMES for j in range(1, JOINT_ORDER + 1)]
+    return tuple(names + [f"{name}[{i + 1}]" for name, _, _ in JOINT_TUNING for i in range(N)])
+
+
+def parameter_vector(mpc: ExoMpcParameters) -> np.ndarray:
+    """Mode 3's parameter vector, in the order of :func:`parameter_names` (coefficients padded with 0)."""
+    padded = [list(getattr(m, c)) + [0.0] * (JOINT_ORDER - len(getattr(m, c))) for c in ("a", "b") for m in mpc.models]
+    tuning = [v for name, _, _ in JOINT_TUNING for v in getattr(mpc, name)]
+    return np.array([v for row in padded for v in row] + tuning, dtype=float)
+
+
+def parameter_description(name: str) -> tuple[str, str, float]:
+    """(description, unit, minimum) of one of :func:`parameter_names` as an FMU parameter."""
+    base, index = name.split("[")
+    index = int(index[:-1])
+    for tuning, unit, meaning in JOINT_TUNING:
+        if base == tuning:
+            return f"{JOINT_NAMES[index - 1]}: mode 3: {meaning}", unit, -math.inf
+    joint, coefficient = base.split("_")[1:]
+    kind = "A(z^-1), 1 + a_1 z^-1 + ..." if coefficient == "a" else "B(z^-1), b_1 z^-1 + ..., in rad per N.m"
+    return (f"{joint}: mode 3: coefficient {coefficient}_{index} of the joint model's {kind} "
+            f"(q - q_ref per tau - tau_ff; 0 above the model's order)", "", -math.inf)
+
+
+def _checks() -> list[tuple[object, str]]:
+    n_c = N * JOINT_ORDER
+    checks = []
+    for k, (name, _, meaning) in enumerate(JOINT_TUNING):
+        strict = name in ("dtau_max", "mpc_weight_error")
+        for i in range(N):
+            slot = 2 * n_c + k * N + i
+            condition = (lambda p, s=slot: p[s] <= 0) if strict else (lambda p, s=slot: p[s] < 0)
+            checks.append((condition, f"{name}[{i + 1}]: expected {name} {'>' if strict else '>='} 0"))
+    return checks
+
+
+#: One message per entry of :func:`parameter_check`, naming the parameter.
+CHECK_MESSAGES = tuple(message for _, message in _checks())
+
+
+@functools.lru_cache(maxsize=None)
+def parameter_check() -> ca.Function:
+    """``check(p_mpc) -> violated``: 1 per entry of :data:`CHECK_MESSAGES` that ``p_mpc`` violates."""
+    p = ca.SX.sym("p_mpc", len(parameter_names()))
+    return ca.Function("exo_mpc_check", [p], [ca.vertcat(*[condition(p) for condition, _ in _checks()])])
+
+
+def mpc_state_size(moves: int) -> int:
+    """The state of modes 0-2, then per joint y(k-1), 4 dy, 4 dtau_fb and M warm-start values."""
+    return STATE_SIZE + N * (2 * JOINT_ORDER - 1 + moves)
+
+
+def initial_state(params: ExoControllerParameters, moves: int) -> np.ndarray:
+    """At rest before the first sample: that of modes 0-2, no MPC history."""
+    return np.concatenate([exo_initial_state(params), np.zeros(N * (2 * JOINT_ORDER - 1 + moves))])
+
+
+def _symbols(moves: int) -> tuple[ca.MX, ca.MX, ca.MX, ca.MX]:
+    return (ca.MX.sym("x", mpc_state_size(moves)), ca.MX.sym("w", len(INPUTS) * N),
+            ca.MX.sym("p", len(PARAMETER_SLOTS)), ca.MX.sym("p_mpc", len(parameter_names())))
+
+
+def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list], dict]:
+    """Per joint, the inputs of the bounded MPC step (:data:`~controller_fmu.mpc_laws.QP_INPUTS`),
+    and the pieces of mode 2 the law uses."""
+    P = named_parameters(p)
+    n_c = N * JOINT_ORDER
+    a, b = p_mpc[:n_c], p_mpc[n_c:2 * n_c]
+    tuning = {name: p_mpc[2 * n_c + k * N:2 * n_c + (k + 1) * N] for k, (name, _, _) in enumerate(JOINT_TUNING)}
+    tau_pid, x_next_pid, diag = exo_law_function()(x[:STATE_SIZE], w, p)
+    valid = 1 - diag[EXO_DIAGNOSTICS.index("measurement_hold") * N]
+    ff = diag[EXO_DIAGNOSTICS.index("tau_ff") * N:(EXO_DIAGNOSTICS.index("tau_ff") + 1) * N]
+    E_star = diag[EXO_DIAGNOSTICS.index("E_star") * N:(EXO_DIAGNOSTICS.index("E_star") + 1) * N]
+    started = x[0]
+    # Before the first sample the torque is tau_0 + tau_ff(0): the feed-forward already holds the leg.
+    ff_1 = ca.if_else(started, x[1 + 5 * N:1 + 6 * N], ff)
+    tau_1 = x[1 + 4 * N:1 + 5 * N] + ca.if_else(started, ca.DM.zeros(N), ff)
+    u_prev = tau_1 - ff_1
+    w_used = ca.if_else(valid, w, ca.DM.zeros(w.numel()))
+    q_ref, q = w_used[:N], w_used[(len(INPUTS) - 1) * N:]
+    per_joint = 2 * JOINT_ORDER - 1 + moves
+    problems, joints = [], []
+    for i in range(N):
+        tail = x[STATE_SIZE + i * per_joint:STATE_SIZE + (i + 1) * per_joint]
+        y_prev, dy_past = tail[0], tail[1:JOINT_ORDER]
+        du_past, warm = tail[JOINT_ORDER:2 * JOINT_ORDER - 1], tail[2 * JOINT_ORDER - 1:]
+        y = ca.if_else(valid, q[i] - q_ref[i], y_prev)
+        dy = ca.if_else(started, y - y_prev, 0.0)
+        F, G = prediction_matrices(JOINT_ORDER, JOINT_ORDER, horizon)(
+            y, ca.vertcat(dy, dy_past), du_past, a[i * JOINT_ORDER:(i + 1) * JOINT_ORDER],
+            b[i * JOINT_ORDER:(i + 1) * JOINT_ORDER])
+        rate, change = tuning["dtau_max"][i], ff[i] - ff_1[i]
+        problems.append([F, G, -E_star[i], u_prev[i], -P["tau_max"][i] - ff[i], P["tau_max"][i] - ff[i], rate,
+                         -rate - change, rate - change, tuning["mpc_weight_error"][i],
+                         tuning["mpc_weight_input"][i], tuning["mpc_weight_increment"][i], warm])
+        joints.append({"tail": tail, "y": y, "dy": dy, "dy_past": dy_past, "du_past": du_past, "rate": rate})
+    pieces = {"tau_pid": tau_pid, "x_next_pid": x_next_pid, "diag": diag, "valid": valid, "tau_1": tau_1,
+              "ff": ff, "u_prev": u_prev, "joints": joints, "P": P}
+    return problems, pieces
+
+
+@functools.lru_cache(maxsize=None)
+def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
+    """``solve(x, w, p, p_mpc) -> s``: the three joints' QPs of this sample, solved by qrqp (the
+    expensive stage; :func:`exo_mpc_law_function` judges and applies ``s``)."""
+    x, w, p, p_mpc = _symbols(moves)
+    problems, _ = _joint_problems(horizon, moves, x, w, p, p_mpc)
+    solve = qp_solve_function(horizon, moves, max_iter)
+    s = ca.vertcat(*[solve(*problem) for problem in problems])
+    return ca.Function(f"exo_mpc_solve_N{horizon}_M{moves}", [x, w, p, p_mpc], [s], ["x", "w", "p", "p_mpc"], ["s"])
+
+
+@functools.lru_cache(maxsize=None)
+def exo_mpc_law_function(horizon: int, moves: int) -> ca.Function:
+    """``law(x, w, p, p_mpc, s) -> (tau, x_next, diag)`` of mode 3.
+
+    ``x`` (:func:`mpc_state_size`), ``w`` and ``p`` as for
+    :func:`~controller_fmu.exo_laws.exo_law_function`, ``p_mpc`` from :func:`parameter_vector`,
+    ``s`` from :func:`exo_mpc_solve_function` at the same arguments; ``diag`` in the order of
+    :data:`DIAGNOSTICS` (3 each, 1 for ``measurement_hold``).
+    """
+    x, w, p, p_mpc = _symbols(moves)
+    n_s = solution_size(moves)
+    s = ca.MX.sym("s", N * n_s)
+    problems, pieces = _joint_problems(horizon, moves, x, w, p, p_mpc)
+    P, valid, tau_1, ff, u_prev = pieces["P"], pieces["valid"], pieces["tau_1"], pieces["ff"], pieces["u_prev"]
+    result = qp_result_function(horizon, moves)
+    taus, fallbacks, residuals, violations, tails = [], [], [], [], []
+    for i, joint in enumerate(pieces["joints"]):
+        z, accepted, residual, violation = result(*problems[i], s[i * n_s:(i + 1) * n_s])
+        wanted = ca.if_else(accepted, ff[i] + u_prev[i] + z[0], pieces["tau_pid"][i])
+        limit = P["tau_max"][i]
+        low, high = ca.fmax(tau_1[i] - joint["rate"], -limit), ca.fmin(tau_1[i] + joint["rate"], limit)
+        tau_i = ca.fmin(ca.fmax(ca.fmin(ca.fmax(wanted, low), high), -limit), limit)
+        taus.append(ca.if_else(valid, tau_i, tau_1[i]))
+        fallbacks.append(ca.logic_and(valid, ca.logic_not(accepted)))
+        residuals.append(residual)
+        violations.append(violation)
+        du = (taus[-1] - ff[i]) - u_prev[i]
+        tail_next = ca.vertcat(joint["y"], shift_history(joint["dy"], joint["dy_past"], JOINT_ORDER - 1),
+                               shift_history(du, joint["du_past"], JOINT_ORDER - 1),
+                               ca.if_else(accepted, z, ca.DM.zeros(moves)))
+        tails.append(ca.if_else(valid, tail_next, joint["tail"]))
+    tau = ca.vertcat(*taus)
+    # Mode 2's state with the applied torque as tau(k-1): the fallback's incremental form continues from it.
+    x_next_pid = pieces["x_next_pid"]
+    x_next = ca.vertcat(x_next_pid[:1 + 4 * N], ca.if_else(valid, tau, x[1 + 4 * N:1 + 5 * N]),
+                        x_next_pid[1 + 5 * N:], *tails)
+    diag = ca.vertcat(pieces["diag"], *fallbacks, *residuals, *violations)
+    return ca.Function(f"exo_mpc_N{horizon}_M{moves}", [x, w, p, p_mpc, s], [tau, x_next, diag],
+                       ["x", "w", "p", "p_mpc", "s"], ["tau", "x_next", "diag"])
+
+
+#: The MPC the exoskeleton FMU is built with unless told otherwise.
+EXO_MPC = ExoMpcParameters()
+
+
+class ExoMpcController:
+    """Mode 3 from Python: the state kept here, one :meth:`step` per sample (solve, then law)."""
+
+    def __init__(self, params: ExoControllerParameters, mpc: ExoMpcParameters = EXO_MPC) -> None:
+        self.solve = exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter)
+        self.law = exo_mpc_law_function(mpc.horizon, mpc.moves)
+        self.p, self.p_mpc = exo_parameter_vector(params), parameter_vector(mpc)
+        self.state = initial_state(params, mpc.moves)
+
+    def step(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau (N.m, 3), diag) of this sample's inputs ``w``; the state advances."""
+        s = self.solve(self.state, w, self.p, self.p_mpc)
+        tau, x_next, diag = self.law(self.state, w, self.p, self.p_mpc, s)
+        self.state = np.asarray(x_next).ravel()
+        return np.asarray(tau).ravel(), np.asarray(diag).ravel()
+
+
+def diagnostic(diag: np.ndarray, name: str) -> np.ndarray:
+    """The entries of one diagnostic of mode 3 in a ``diag`` vector (3 values, 1 for measurement_hold)."""
+    index, hold = DIAGNOSTICS.index(name), EXO_DIAGNOSTICS.index("measurement_hold")
+    start = index * N - (N - 1 if index > hold else 0)
+    return np.asarray(diag).ravel()[start:start + (1 if name == "measurement_hold" else N)]
