@@ -101,6 +101,7 @@ from importlib import resources
 import casadi as ca
 import numpy as np
 
+from .sea_parameters import JOINT_NAMES
 
 PARAMETER_NAMES = ("scale", "period", "ramp_time")
 DATA_FILE = "gait_schwartz2008_free.csv"
