@@ -156,7 +156,8 @@ def mpc_comparison_table(fmu_dir: Path | None = None) -> str:
 #: Example 3's scenarios: (gain set, controller label, scenario file name).
 EXAMPLE3 = tuple((gains, label, f"example3_{key}_{short}")
                  for gains, key in (("as printed", "printed"), ("remedy", "remedy"))
-                 for label, short in (("PID", "pid"), ("PID + FF", "pid_ff"), ("PID + FF + PPC", "pid_ff_ppc")))
+                 for label, short in (("PID", "pid"), ("PID + FF", "pid_ff"), ("PID + FF + PPC", "pid_ff_ppc"),
+                                      ("MPC + FF + PPC", "mpc_ff_ppc")))
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
 

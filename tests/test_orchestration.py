@@ -43,7 +43,8 @@ def columns(records, base):
 
 
 @pytest.mark.parametrize("mode, short, seconds", [(ExoMode.PID, "pid", 10.0), (ExoMode.PID_FF, "pid_ff", 10.0),
-                                                   (ExoMode.PID_FF_PPC, "pid_ff_ppc", 2.0)])
+                                                   (ExoMode.PID_FF_PPC, "pid_ff_ppc", 2.0),
+                                                   (ExoMode.MPC_FF_PPC, "mpc_ff_ppc", 10.0)])
 def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, seconds):
     """Example 3 with the remedy through the FMUs == the CasADi law and plant step in one Python loop.
 
@@ -57,10 +58,15 @@ def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, second
     n = len(monolithic.t)
     assert len(records) == n + 1  # the co-simulation also records t_N
     # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 10^4 steps.
-    assert_allclose(columns(records, "plant.q")[:n], monolithic["q"], rtol=0, atol=1e-12)
-    assert_allclose(columns(records, "controller.e")[:n], monolithic["e"], rtol=0, atol=1e-12)
+    # 1e-10 rad in mode 3: qrqp's active-set solves round differently in compiled C and in the virtual
+    # machine, and the loop carries it (measured 6e-12 rad over 10 s, no QP rejected in either).
+    angles = 1e-10 if mode == ExoMode.MPC_FF_PPC else 1e-12
+    assert_allclose(columns(records, "plant.q")[:n], monolithic["q"], rtol=0, atol=angles)
+    assert_allclose(columns(records, "controller.e")[:n], monolithic["e"], rtol=0, atol=angles)
     # 1e-9 N m: the hip's Kd = 5e4 N m/rad multiplies the angles' 1e-14 rad round-off differences.
-    assert_allclose(columns(records, "controller.tau")[:n], monolithic["tau"], rtol=0, atol=1e-9)
+    # 1e-6 N m in mode 3: the MPC's gains on those differences (measured 2e-8 N m over 10 s).
+    torques = 1e-6 if mode == ExoMode.MPC_FF_PPC else 1e-9
+    assert_allclose(columns(records, "controller.tau")[:n], monolithic["tau"], rtol=0, atol=torques)
 
 
 def _libcosim_run(ssd: Path, fmus: Path, n: int, outputs: list[tuple[str, str]]):
@@ -335,3 +341,20 @@ def test_a_refused_start_value_is_a_one_line_configuration_error(fmus, tmp_path,
     assert len(err.splitlines()) == 1 and "component 'controller' refused its start values" in err, err
     assert "fmi2Terminate" not in captured.out + captured.err  # an instance in error is only freed
     assert not (tmp_path / "out").exists()  # nothing ran: no results folder
+
+
+def test_example3_mpc_run_keeps_its_bounds_and_the_funnel(fmus):
+    """The shipped mode-3 scenario (remedy gains, 10 s): |tau| <= tau_max and |dtau| <= dtau_max at every
+    sample, no QP rejected, and the error strictly inside the funnel at every sample of every joint."""
+    from controller_fmu.exo_mpc import EXO_MPC
+
+    scenario = example3(fmus, "example3_remedy_mpc_ff_ppc")
+    records = simulate(scenario.system, scenario.options)
+    tau = columns(records, "controller.tau")[:-1]
+    tau_max, rate = np.array(stabilizing_remedy()[0].tau_max), np.array(EXO_MPC.dtau_max)
+    # 1e-12 relative: the applied torque is clipped to the bounds, exact up to one subtraction.
+    assert np.all(np.abs(tau) <= tau_max * (1 + 1e-12))
+    # The first sample's torque is measured from tau_0 + tau_ff(0) (exo_mpc): its step is not checked here.
+    assert np.all(np.abs(np.diff(tau, axis=0)) <= rate * (1 + 1e-12))
+    assert not columns(records, "controller.qp_fallback").any()
+    assert not columns(records, "controller.outside_funnel")[:-1].any()

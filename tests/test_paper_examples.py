@@ -100,7 +100,7 @@ def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
         assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with open(tmp_path / "example3.csv") as handle:
         example3 = list(csv.DictReader(handle))
-    assert len(example3) == 2 * 3 * 3  # gain sets x controllers x joints
+    assert len(example3) == 2 * 4 * 3  # gain sets x controllers x joints
     assert all(0.0 <= float(row["inside_fraction"]) <= 1.0 for row in example3)
     # Every step run of Examples 1-2 through the FMUs: the same numbers as the monolithic loop.
     steps = [row for row in rows if row["fmu_max_du"] != "n/a (sine)"]
