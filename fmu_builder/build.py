@@ -82,8 +82,9 @@ def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
 
 def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
                         parameters: dict[int, float] | None = None,
-                        inputs: np.ndarray | None = None) -> tuple[float, float]:
-    """(median, max) nanoseconds of one internal step of the generated C: outputs, then update.
+                        inputs: np.ndarray | None = None) -> tuple[float, float, float]:
+    """(median, max, 99.9th percentile) nanoseconds of one internal step of the generated C: the solve
+    stage, the outputs, then the update.
 
     Compiles ``step_bench.c`` against the sources left in ``build_dir`` by
     :func:`build_fmu` (-O2, as the FMU) and runs it for ``steps`` internal steps,
@@ -107,8 +108,8 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
         np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
     output = subprocess.run([str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
                             check=True).stdout
-    median, maximum, _ = output.split()
-    return float(median), float(maximum)
+    median, maximum, p999, _ = output.split()
+    return float(median), float(maximum), float(p999)
 
 
 def model_guid(spec: FmuSpec) -> str:

@@ -1,7 +1,7 @@
 /*
  * Timing harness for the generated C of one model: evaluates the solve stage,
  * the outputs and then the update (one internal step, what a sample costs) N times from the
- * initial state, timing each, and prints the median and the maximum in
+ * initial state, timing each, and prints the median, the maximum and the 99.9th percentile in
  * nanoseconds. Arguments: N; an input file ("-" for the start values), whose
  * rows of MODEL_NU numbers are used in turn, sample by sample, cyclically; then
  * pairs "slot value" that override parameters (slot in p). Hand-written;
@@ -91,7 +91,7 @@ int main(int argc, char **argv) {
     for (i = 0; i < MODEL_NX; i++) checksum += x[i]; /* keeps the work observable */
     for (i = 0; i < MODEL_NY; i++) checksum += y[i];
     qsort(times, (size_t)n, sizeof(double), compare);
-    printf("%.1f %.1f %.17g\n", times[n / 2], times[n - 1], checksum);
+    printf("%.1f %.1f %.1f %.17g\n", times[n / 2], times[n - 1], times[(long)(0.999 * (double)(n - 1))], checksum);
     free(times);
     free(rows);
     return 0;

@@ -4,6 +4,8 @@
   closed loop (so the branches taken are those of a real run).
 * MPC-PPC (law 4 of the SISO controller), generated C alone, per control step
   (the QP solve, outputs and update) along a 10 s closed loop, for N = 5, 10, 20.
+* Exoskeleton controller, mode 3 (MPC + FF + PPC), generated C alone, the three
+  joints together, along a 10 s Example 3 run, for N = 5, 10, 20, 40.
 * Exoskeleton controller, per mode: the law's CasADi ``Function`` from Python,
   the native FMU through fmpy, and its generated C alone, on gait inputs.
 * Co-simulation: Example 3 (gait, controller, SEA leg; 10 s at 1 ms) through our
@@ -33,7 +35,9 @@ import numpy as np
 from controller_fmu.controller import MpcController, SisoController
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode, exo_law_function
+from controller_fmu.exo_laws import fmu_parameters as exo_fmu_parameters
 from controller_fmu.exo_laws import initial_state, parameter_vector
+from controller_fmu.exo_mpc import EXO_MPC
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
@@ -44,8 +48,10 @@ from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
 from .closed_loop import simulate_siso
+from .exo_example import simulate_exo
 from .fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
 from .paper_examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, T, law_parameters, sine_reference
+from .stability import stabilizing_remedy
 
 COMMUNICATION_STEP = 1e-3  #: s
 
@@ -143,7 +149,7 @@ def fmu_bench_lines(n_steps: int) -> list[str]:
             rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
             native = build_fmu(spec, work / "fmus", work / "build")
             rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps)))
-            median_ns, max_ns = time_generated_step(work / "build", name, 20 * n_steps)
+            median_ns, max_ns, _ = time_generated_step(work / "build", name, 20 * n_steps)
             rows.append(("generated C alone", np.array([median_ns, max_ns]) * internal / 1000.0))
             if name in PYTHON_FMUS:
                 twin = build_python_fmu(spec, work / "fmus" / "pythonfmu", work / "build")
@@ -176,7 +182,7 @@ def exo_bench_lines(n_steps: int) -> list[str]:
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         native = build_fmu(spec, work / "fmus", work / "build")
-        for mode in ExoMode:
+        for mode in (ExoMode.PID, ExoMode.PID_FF, ExoMode.PID_FF_PPC):  # mode 3 has rows of its own
             params = ExoControllerParameters(mode=mode)
             p, x = parameter_vector(params), initial_state(params)
             times = np.empty(n_steps)
@@ -187,7 +193,7 @@ def exo_bench_lines(n_steps: int) -> list[str]:
             rows = [("CasADi from Python", np.median(times), times.max())]
             fmu_times = time_fmu_steps(native, n_steps, {"mode": int(mode)}, inputs)
             rows.append(("native FMU via fmpy", np.median(fmu_times), fmu_times.max()))
-            median_ns, max_ns = time_generated_step(work / "build", spec.model_name, n_steps,
+            median_ns, max_ns, _ = time_generated_step(work / "build", spec.model_name, n_steps,
                                                     {SLOT_INDEX["mode"]: int(mode)}, inputs)
             rows.append(("generated C alone", median_ns / 1000.0, max_ns / 1000.0))
             lines += [f"{mode.name:12s} {how:22s} {median:10.3f} {maximum:10.3f}" for how, median, maximum in rows]
@@ -210,7 +216,7 @@ def mpc_bench_lines() -> list[str]:
              f"{MPC_BENCH_SECONDS:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, qrqp capped at "
              f"{FMU_MPC.max_iter} iterations",
-             f"{'horizon N':10s} {'median_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
+             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         for horizon in MPC_HORIZONS:
@@ -223,9 +229,41 @@ def mpc_bench_lines() -> list[str]:
             build_fmu(spec, work / "fmus", work / "build")
             slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
             overrides = {slots[name]: value for name, value in fmu_parameters(EXAMPLE2_NOMINAL, params, mpc).items()}
-            median_ns, max_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides, inputs)
-            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f} "
+            median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides,
+                                                             inputs)
+            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {p999_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f} "
                          f"{int(np.sum(record['qp_fallback'])):13d}")
+    return lines
+
+
+#: Horizons N timed for the exoskeleton's mode 3 (the three joints together), with its control horizon M.
+EXO_MPC_HORIZONS = (5, 10, 20, 40)
+
+
+def exo_mpc_bench_lines() -> list[str]:
+    """Generated C of mode 3 alone (three joints), per control step, median and maximum over 10 s.
+
+    The inputs are those of the monolithic Example 3 run with the remedy gains and the default MPC
+    (N = 40), replayed sample by sample into each horizon's C: the same gait and leg states."""
+    params = dataclasses.replace(stabilizing_remedy()[0], mode=ExoMode.MPC_FF_PPC)
+    run = simulate_exo(params)
+    _, dq_ref, ddq_ref = evaluate(GaitParameters(), np.append(run.t, run.t[-1] + params.T))
+    q_ref_next = np.vstack([run["q_ref"][1:], evaluate(GaitParameters(), run.t[-1:] + params.T)[0]])
+    inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref[1:], ddq_ref[1:], run["q"]])
+    lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
+             f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (remedy gains; the inputs "
+             f"of the N = {EXO_MPC.horizon} run), M = {EXO_MPC.moves}, qrqp capped at {EXO_MPC.max_iter} iterations",
+             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
+    with tempfile.TemporaryDirectory() as folder:
+        work = Path(folder)
+        for horizon in EXO_MPC_HORIZONS:
+            spec = exo_fmu_spec(mpc=dataclasses.replace(EXO_MPC, horizon=horizon))
+            build_fmu(spec, work / "fmus", work / "build")
+            slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
+            overrides = {slots[name]: value for name, value in exo_fmu_parameters(params).items()}
+            median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides,
+                                                             inputs)
+            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {p999_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f}")
     return lines
 
 
@@ -321,6 +359,8 @@ def run_bench(n_steps: int = 5000) -> str:
     lines += exo_bench_lines(20 * n_steps)  # 100 000 steps at the default 5000
     lines.append("")
     lines += mpc_bench_lines()
+    lines.append("")
+    lines += exo_mpc_bench_lines()
     lines.append("")
     lines += fmu_bench_lines(n_steps)
     lines.append("")

@@ -113,9 +113,11 @@ def test_native_fmu_equals_the_python_law_on_the_sea_leg(fmus, mode):
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9 if mode == ExoMode.MPC_FF_PPC else 1e-12)
 
 
-def test_pythonfmu_twin_equals_the_python_law(fmus):
-    expected = closed_loop_in_python(REMEDY, 150)
-    got = call_in_fresh_process(closed_loop_through_fmu, fmus[1], REMEDY, 150)
+@pytest.mark.parametrize("mode", [ExoMode.PID_FF_PPC, ExoMode.MPC_FF_PPC], ids=lambda m: m.name)
+def test_pythonfmu_twin_equals_the_python_law(fmus, mode):
+    params = dataclasses.replace(REMEDY, mode=mode)
+    expected = closed_loop_in_python(params, 150)
+    got = call_in_fresh_process(closed_loop_through_fmu, fmus[1], params, 150)
     # 1e-12 of each signal's range: CasADi's virtual machine against itself.
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)

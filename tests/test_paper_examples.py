@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from plant_fmu.arx import ArxPlant, model_error, rest_input
-from orchestration.bench import MPC_HORIZONS
+from orchestration.bench import EXO_MPC_HORIZONS, MPC_HORIZONS
 from orchestration.cli import main
 from orchestration.paper_examples import EXAMPLE2_NOMINAL, PLANT, paper_runs
 from orchestration.paper_report import simulate_paper_run
@@ -124,8 +124,13 @@ def test_bench_prints_one_row_per_law(capsys):
     start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
     mpc_rows = rows[start:start + len(MPC_HORIZONS)]
     assert [int(row[0]) for row in mpc_rows] == list(MPC_HORIZONS)
-    # Fallbacks are counted over the 10 000 samples of the 10 s run.
-    assert all(0 < float(row[1]) <= float(row[2]) and 0 <= int(row[3]) <= 10_000 for row in mpc_rows)
+    # median <= 99.9th percentile <= maximum; fallbacks counted over the 10 000 samples of the 10 s run.
+    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= 10_000
+               for row in mpc_rows)
+    start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
+    exo_rows = rows[start:start + len(EXO_MPC_HORIZONS)]
+    assert [int(row[0]) for row in exo_rows] == list(EXO_MPC_HORIZONS)
+    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) for row in exo_rows)
 
 
 def test_plant_starts_at_rest_at_y0():
