@@ -91,10 +91,12 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
         solve = ca.Function("exo_solve", [x, w, p], [s])
         s_in = ca.MX.sym("s", n_s)
         tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, s_in)
-        tau, x_next = ca.if_else(is_mpc, tau_3, tau), ca.if_else(is_mpc, x_next_3, x_next)
         start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)
-        fallback = diag_3[start:start + N]  # zero outside mode 3: no QP there, so none rejected
-        fallback = ca.if_else(is_mpc, fallback, ca.DM.zeros(N))
+        # Short-circuited too: modes 0-2 do not pay for mode 3's judgement of its QPs. Outside mode 3 there
+        # is no QP, so none is rejected.
+        mode_3 = ca.vertcat(tau_3, x_next_3, diag_3[start:start + N])
+        chosen = ca.if_else(is_mpc, mode_3, ca.vertcat(tau, x_next, ca.DM.zeros(N)), True)
+        tau, x_next, fallback = chosen[:N], chosen[N:N + x.numel()], chosen[N + x.numel():]
         arguments.append(s_in)
     blocks = [tau] + [diag[DIAGNOSTICS.index(source) * N:(DIAGNOSTICS.index(source) + 1) * N]
                       for _, _, _, source in OUTPUTS[1:]]
@@ -173,4 +175,13 @@ computed in every mode; outside_funnel[i] is 1 when e[i] is outside it (mode 2 t
 line). A NaN or infinite input makes fmi2DoStep return fmi2Error (logged) with the state unchanged; the
 outputs stay finite. Invalid parameters are refused at fmi2ExitInitializationMode with a message naming the
 parameter.</p>
+<h2>Mode 3: MPC + feed-forward + PPC</h2>
+<p>Per joint, the PID is replaced by a linear MPC on tau - tau_ff, predicting q - q_ref with the joint model
+mpc_&lt;joint&gt;_a[1..5], mpc_&lt;joint&gt;_b[1..5] (an ARX model in rad per N.m; the defaults are the nominal
+SEA joint with its torque drive, linearized and discretized), over mpc_horizon samples with mpc_moves decided
+increments (both fixed when the FMU is built), weights mpc_weight_error, mpc_weight_input, mpc_weight_increment,
+and the bounds |tau| &lt;= tau_max, |tau(k) - tau(k-1)| &lt;= dtau_max. Its target is the desired next error
+E*(k+1) of the PPC part. The three QPs are solved by CasADi's qrqp, once per sample. A joint whose QP solution
+fails the acceptance test takes mode 2's torque, clipped to the bounds: qp_fallback[i] is then 1 and a warning
+is logged. Before the first sample the torque is taken as tau_0 + tau_ff(0).</p>
 """

@@ -214,11 +214,21 @@ def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
     def selected(index: int):
         value = results[int(Law.OSAC)][index]
         for law, result in results.items():
-            if law != int(Law.OSAC):
+            if law not in (int(Law.OSAC), MPC_PPC):
                 value = ca.if_else(P["law"] == law, result[index], value)
         return value
 
+    # The funnel diagnostics are the same in every law (law 4's are OSAC-PPC's): from laws 0-3, whose
+    # outputs keep their own input dependencies (rho and the bounds depend on none).
     u, x_next, diag = selected(0), selected(1), selected(2)
+    if mpc is not None:
+        # Short-circuited: laws 0-3 do not pay for law 4's judgement of its QP.
+        n_x = x.numel()
+        u_4, x_next_4, diag_4 = results[MPC_PPC]
+        chosen = ca.if_else(P["law"] == MPC_PPC, ca.vertcat(u_4, x_next_4, diag_4[len(SISO_DIAGNOSTICS):]),
+                            ca.vertcat(u, x_next, diag[len(SISO_DIAGNOSTICS):]), True)
+        u, x_next = chosen[0], chosen[1:1 + n_x]
+        diag = ca.vertcat(diag[:len(SISO_DIAGNOSTICS)], chosen[1 + n_x:])
     outputs = OUTPUTS + (() if mpc is None else (QP_FALLBACK_OUTPUT,))
     diag_index = {name: i for i, name in enumerate(DIAGNOSTICS)}
     y = ca.vertcat(*[u if source is None else diag[diag_index[source]] for _, _, source in outputs])
