@@ -200,6 +200,17 @@ def exo_bench_lines(n_steps: int) -> list[str]:
     return lines
 
 
+def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
+                   work: Path) -> tuple[float, float, float]:
+    """(median, 99.9th percentile, maximum) microseconds per step of ``spec``'s generated C, with the
+    parameter ``values`` (by FMU name), replaying the rows of ``inputs`` once each."""
+    build_fmu(spec, work / "fmus", work / "build")
+    slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
+    median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs),
+                                                     {slots[name]: value for name, value in values.items()}, inputs)
+    return median_ns / 1000.0, p999_ns / 1000.0, max_ns / 1000.0
+
+
 #: Horizons N timed for MPC-PPC, each with the FMU's control horizon M.
 MPC_HORIZONS = (5, 10, 20)
 #: The MPC-PPC run timed: Example 2's estimates controlling the true plant, |u| <= 0.3, |du| <= 0.05,
@@ -208,7 +219,8 @@ MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 10.0
 
 
 def mpc_bench_lines() -> list[str]:
-    """Generated C of law 4 alone, per control step, median and maximum over the 10 s closed loop."""
+    """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over the
+    10 s closed loop."""
     samples = round(MPC_BENCH_SECONDS / T)
     y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)
@@ -226,12 +238,8 @@ def mpc_bench_lines() -> list[str]:
             record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
             inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
             spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
-            build_fmu(spec, work / "fmus", work / "build")
-            slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
-            overrides = {slots[name]: value for name, value in fmu_parameters(EXAMPLE2_NOMINAL, params, mpc).items()}
-            median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides,
-                                                             inputs)
-            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {p999_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f} "
+            median, p999, maximum = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc), inputs, work)
+            lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
                          f"{int(np.sum(record['qp_fallback'])):13d}")
     return lines
 
@@ -241,7 +249,8 @@ EXO_MPC_HORIZONS = (5, 10, 20, 40)
 
 
 def exo_mpc_bench_lines() -> list[str]:
-    """Generated C of mode 3 alone (three joints), per control step, median and maximum over 10 s.
+    """Generated C of mode 3 alone (three joints), per control step: median, 99.9th percentile and
+    maximum over 10 s.
 
     The inputs are those of the monolithic Example 3 run with the remedy gains and the default MPC
     (N = 40), replayed sample by sample into each horizon's C: the same gait and leg states."""
@@ -258,12 +267,8 @@ def exo_mpc_bench_lines() -> list[str]:
         work = Path(folder)
         for horizon in EXO_MPC_HORIZONS:
             spec = exo_fmu_spec(mpc=dataclasses.replace(EXO_MPC, horizon=horizon))
-            build_fmu(spec, work / "fmus", work / "build")
-            slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
-            overrides = {slots[name]: value for name, value in exo_fmu_parameters(params).items()}
-            median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs), overrides,
-                                                             inputs)
-            lines.append(f"{horizon:<10d} {median_ns / 1000.0:10.3f} {p999_ns / 1000.0:10.3f} {max_ns / 1000.0:10.3f}")
+            median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
+            lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
     return lines
 
 
