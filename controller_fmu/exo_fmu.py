@@ -68,6 +68,8 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
     ``mpc = None`` leaves mode 3 out: modes 0-2 alone, in CasADi SX, which the loop analysis of
     :mod:`orchestration.stability` differentiates (a QP solution has no derivatives in CasADi).
     """
+    if mpc is None and params.mode == ExoMode.MPC_FF_PPC:
+        raise ValueError("mode = 3 (MPC_FF_PPC) as start value: the spec without the MPC (mpc=None) has no mode 3")
     sym = ca.SX if mpc is None else ca.MX
     n_exo = len(PARAMETER_SLOTS)
     mpc_names = () if mpc is None else exo_mpc.parameter_names()
@@ -81,15 +83,15 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
     x_next = ca.vertcat(x_next_exo, x[STATE_SIZE:])
     fallback = sym.zeros(N)
     arguments = [x, w, p]
-    solve = None
+    solve = ()
     if mpc is not None:
         is_mpc = p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC)
-        n_s = N * solution_size(mpc.moves)
-        # The solve stage: the three QPs, solved only in mode 3 (short-circuited).
-        s = ca.if_else(is_mpc, exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_exo, p_mpc),
-                       ca.MX.zeros(n_s), True)
-        solve = ca.Function("exo_solve", [x, w, p], [s])
-        s_in = ca.MX.sym("s", n_s)
+        n_s = solution_size(mpc.moves)
+        # The solve stages: one QP per joint (a failure voids its own joint only), solved only in mode 3.
+        solve = tuple(ca.Function(f"exo_solve_{joint}", [x, w, p], [ca.if_else(
+            is_mpc, exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i)(x, w, p_exo, p_mpc),
+            ca.MX.zeros(n_s), True)]) for i, joint in enumerate(JOINT_NAMES))
+        s_in = ca.MX.sym("s", N * n_s)
         tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, s_in)
         start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)
         # Short-circuited too: modes 0-2 do not pay for mode 3's judgement of its QPs. Outside mode 3 there

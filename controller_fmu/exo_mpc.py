@@ -74,7 +74,7 @@ from plant_fmu.sea_parameters import JOINT_NAMES, NOMINAL_MODEL, SeaParameters
 from plant_fmu.sea_parameters import parameter_vector as sea_parameter_vector
 
 from .exo_laws import DIAGNOSTICS as EXO_DIAGNOSTICS
-from .exo_laws import INPUTS, N, PARAMETER_SLOTS, STATE_SIZE, ExoControllerParameters, exo_law_function
+from .exo_laws import INPUTS, N, PARAMETER_SLOTS, STATE_SIZE, ExoControllerParameters, ExoMode, exo_law_function
 from .exo_laws import initial_state as exo_initial_state
 from .exo_laws import named_parameters
 from .exo_laws import parameter_vector as exo_parameter_vector
@@ -277,14 +277,15 @@ def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list
 
 
 @functools.lru_cache(maxsize=None)
-def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``solve(x, w, p, p_mpc) -> s``: the three joints' QPs of this sample, solved by qrqp (the
-    expensive stage; :func:`exo_mpc_law_function` judges and applies ``s``)."""
+def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int, joint: int) -> ca.Function:
+    """``solve(x, w, p, p_mpc) -> s_joint``: the QP of one joint (0 hip, 1 knee, 2 ankle) at this sample,
+    solved by qrqp (the expensive stage; :func:`exo_mpc_law_function` judges and applies the three).
+    One function per joint, so that one joint's failed solve does not void the others' solutions."""
     x, w, p, p_mpc = _symbols(moves)
     problems, _ = _joint_problems(horizon, moves, x, w, p, p_mpc)
-    solve = qp_solve_function(horizon, moves, max_iter)
-    s = ca.vertcat(*[solve(*problem) for problem in problems])
-    return ca.Function(f"exo_mpc_solve_N{horizon}_M{moves}", [x, w, p, p_mpc], [s], ["x", "w", "p", "p_mpc"], ["s"])
+    s = qp_solve_function(horizon, moves, max_iter)(*problems[joint])
+    return ca.Function(f"exo_mpc_solve_{JOINT_NAMES[joint]}_N{horizon}_M{moves}", [x, w, p, p_mpc], [s],
+                       ["x", "w", "p", "p_mpc"], ["s"])
 
 
 @functools.lru_cache(maxsize=None)
@@ -293,7 +294,7 @@ def exo_mpc_law_function(horizon: int, moves: int) -> ca.Function:
 
     ``x`` (:func:`mpc_state_size`), ``w`` and ``p`` as for
     :func:`~controller_fmu.exo_laws.exo_law_function`, ``p_mpc`` from :func:`parameter_vector`,
-    ``s`` from :func:`exo_mpc_solve_function` at the same arguments; ``diag`` in the order of
+    ``s`` the three joints' :func:`exo_mpc_solve_function` at the same arguments, one after the other; ``diag`` in the order of
     :data:`DIAGNOSTICS` (3 each, 1 for ``measurement_hold``).
     """
     x, w, p, p_mpc = _symbols(moves)
@@ -336,14 +337,16 @@ class ExoMpcController:
     """Mode 3 from Python: the state kept here, one :meth:`step` per sample (solve, then law)."""
 
     def __init__(self, params: ExoControllerParameters, mpc: ExoMpcParameters = EXO_MPC) -> None:
-        self.solve = exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter)
+        if params.mode != ExoMode.MPC_FF_PPC:
+            raise ValueError(f"mode = {params.mode!r}: ExoMpcController runs mode 3 (MPC_FF_PPC)")
+        self.solves = [exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i) for i in range(N)]
         self.law = exo_mpc_law_function(mpc.horizon, mpc.moves)
         self.p, self.p_mpc = exo_parameter_vector(params), parameter_vector(mpc)
         self.state = initial_state(params, mpc.moves)
 
     def step(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau (N.m, 3), diag) of this sample's inputs ``w``; the state advances."""
-        s = self.solve(self.state, w, self.p, self.p_mpc)
+        s = ca.vertcat(*[solve(self.state, w, self.p, self.p_mpc) for solve in self.solves])
         tau, x_next, diag = self.law(self.state, w, self.p, self.p_mpc, s)
         self.state = np.asarray(x_next).ravel()
         return np.asarray(tau).ravel(), np.asarray(diag).ravel()

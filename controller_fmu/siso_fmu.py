@@ -259,7 +259,7 @@ def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
         parameter_check=ca.Function("siso_check", [p], [violated]),
         check_messages=tuple(message for _, _, message in checks),
         documentation=_DOCUMENTATION,
-        solve=None if mpc is None else solve,
+        solve=() if mpc is None else (solve,),
         warning_outputs=() if mpc is None else (("qp_fallback", "the QP solution of law 4 was rejected: "
                                                  "Eq. 24's increment, saturated to the bounds, was applied"),),
     )

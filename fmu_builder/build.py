@@ -115,7 +115,7 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
 def model_guid(spec: FmuSpec) -> str:
     """A GUID that changes whenever anything of the spec changes (functions, variables, timing, names)."""
     digest = hashlib.sha256()
-    for function in (spec.update, spec.output, spec.initial, spec.checks()[0], spec.solve_stage()):
+    for function in (spec.update, spec.output, spec.initial, spec.checks()[0], *spec.solve_stages()):
         digest.update(function.serialize().encode())
     for name in ("model_name", "description", "step_size", "exact_step", "feedthrough", "output_variability",
                  "variables", "documentation", "step_size_parameter", "check_messages", "warning_outputs"):
@@ -140,11 +140,11 @@ def generate_model_functions(spec: FmuSpec, folder: Path) -> tuple[dict[str, ca.
     """Write ``folder/<model>_functions.c``, the CasADi C of the spec's functions under model-unique names.
 
     The same file serves the FMU and the exported C library. Returns the renamed
-    functions by role (update, output, initial, check, solve) and the check messages.
+    functions by role (update, output, initial, check, solve0, solve1, ...) and the check messages.
     """
     check, messages = spec.checks()
-    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": check,
-             "solve": spec.solve_stage()}
+    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": check}
+    roles.update({f"solve{k}": stage for k, stage in enumerate(spec.solve_stages())})
     functions = {role: _renamed(function, f"{spec.model_name}_{role}") for role, function in roles.items()}
     _generate_casadi_code(functions.values(), Path(folder) / model_source_name(spec.model_name))
     return functions, messages
@@ -227,6 +227,13 @@ def model_config_header(spec: FmuSpec, guid: str, functions: dict[str, ca.Functi
         name = function.name()
         lines.append(f"int {name}(const double** arg, double** res, long long int* iw, double* w, int mem);")
         lines.append(f"#define MODEL_{role.upper()} {name}")
+    stages = spec.solve_stages()
+    offsets = np.cumsum([0] + [stage.size1_out(0) for stage in stages])
+    lines += [f"#define MODEL_N_SOLVES {len(stages)}",
+              "static int (*const MODEL_SOLVES[])(const double **, double **, long long int *, double *, int) = {"
+              + ", ".join(functions[f"solve{k}"].name() for k in range(len(stages))) + "};",
+              table("int", "MODEL_SOLVE_OFFSET", [str(int(v)) for v in offsets[:-1]]),
+              table("int", "MODEL_SOLVE_SIZE", [str(stage.size1_out(0)) for stage in stages])]
     lines.append("#endif")
     return "\n".join(lines) + "\n"
 

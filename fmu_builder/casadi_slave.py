@@ -2,7 +2,7 @@
 
 Shipped inside each pythonfmu FMU's ``resources/`` with ``fmu_xml.py``,
 ``<model>.json`` (the variable table and timing) and
-``<model>_{update,output,initial,check,solve}.casadi`` (the functions, serialized).
+``<model>_{update,output,initial,check,solve0,solve1,...}.casadi`` (the functions, serialized).
 It follows the native wrapper (``fmi2_wrapper.c``): the same variables, value
 references, units, ranges and ModelStructure; outputs from the current inputs
 and state; the time and internal-step checks; parameters fixed after
@@ -45,11 +45,13 @@ class CasadiSlave(Fmi2Slave):
         self.table = spec["variables"]
         self.step_size_index = spec["step_size_index"]
         self.check_messages = spec["check_messages"]
-        self._update, self._output, self._initial, self._check, self._solve = (
+        self._update, self._output, self._initial, self._check = (
             ca.Function.load(str(resources / f"{self.spec_name}_{role}.casadi"))
-            for role in ("update", "output", "initial", "check", "solve"))
+            for role in ("update", "output", "initial", "check"))
+        self._solves = [ca.Function.load(str(resources / f"{self.spec_name}_solve{k}.casadi"))
+                        for k in range(spec["solve_stages"])]
         nx, nu, np_, ny = spec["sizes"]
-        self.staged = spec["solution_size"] > 0
+        self.staged = spec["solve_stages"] > 0
         self._cached = None  # (arguments, outputs) at the current state and inputs, once computed
         self.warnings = [tuple(w) for w in spec["warning_slots"]]
         self.x = np.zeros(nx)
@@ -123,7 +125,8 @@ class CasadiSlave(Fmi2Slave):
         """The arguments of output and update at x: x, u, p and, with a solve stage, its result."""
         if not self.staged:
             return [x, self.u, self.p]
-        return [x, self.u, self.p, np.asarray(self._solve(x, self.u, self.p)).ravel()]
+        return [x, self.u, self.p, np.concatenate([np.asarray(solve(x, self.u, self.p)).ravel()
+                                                   for solve in self._solves])]
 
     def _evaluated(self) -> tuple[list, np.ndarray]:
         """(arguments, outputs) at the current state and inputs, evaluated once until one changes."""

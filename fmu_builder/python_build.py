@@ -60,13 +60,14 @@ def build_python_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
         "check_messages": list(spec.checks()[1]),
         "sizes": list(spec.sizes()),
         "solution_size": spec.solution_size(),
+        "solve_stages": len(spec.solve),
         "warning_slots": spec.warning_slots(),
         "variables": [asdict(v) for v in spec.variables],
     }
     (work / f"{name}.json").write_text(json.dumps(table, indent=1), encoding="utf-8")
     files = [work / f"{name}.json", SLAVE, SHARED_XML]
-    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": spec.checks()[0],
-             "solve": spec.solve_stage()}
+    roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": spec.checks()[0]}
+    roles.update({f"solve{k}": stage for k, stage in enumerate(spec.solve)})
     for role, function in roles.items():
         path = work / f"{name}_{role}.casadi"
         function.save(str(path))

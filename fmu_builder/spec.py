@@ -8,16 +8,18 @@ A model is a discrete-time system advanced by one internal step of fixed size
     x0     = initial(p)          state at the end of initialization
 
 A model whose outputs and next state share an expensive part that may fail (an
-MPC's QP) gives it as a fourth function, evaluated once per state and input::
+MPC's QP) gives it as solve stages, evaluated once per state and input::
 
-    s      = solve(x, u, p)      the shared part; its failure is the model's to handle
+    s_k    = solve_k(x, u, p)    the shared parts; a failure is the model's to handle
+    s      = [s_1, s_2, ...]
     y      = output(x, u, p, s)
     x_next = update(x, u, p, s)
 
-The native wrappers ignore the return code of ``solve`` and fill ``s`` with NaN before
-calling it, so that a solver that gives up leaves NaN for the model to detect
-(CasADi's generated C of a failing QP solver returns an error code, which would
-otherwise stop every function that calls it).
+The native wrappers ignore each stage's return code and fill its part of ``s`` with
+NaN before calling it, so that a solver that gives up leaves NaN for the model to
+detect (CasADi's generated C of a failing QP solver returns an error code, which
+would otherwise stop every function that calls it). Independent parts (one QP per
+joint) go in stages of their own: a failure leaves NaN in its own part only.
 
 ``u`` are the FMU inputs, ``p`` its parameters (Integer parameters are stored
 as doubles in ``p``), ``y`` its outputs. Every FMU variable names one slot of
@@ -124,8 +126,8 @@ class FmuSpec:
         parameters (``rho_0 >= rho_inf``, ``b_1 != 0`` unless ...).
     check_messages : tuple of str
         One message per entry of ``violated``: what is wrong and what is expected.
-    solve : casadi.Function or None
-        ``solve(x, u, p) -> s``, the shared stage of the module docstring.
+    solve : tuple of casadi.Function
+        The solve stages ``solve_k(x, u, p) -> s_k`` of the module docstring; none by default.
     warning_outputs : tuple of (str, str)
         (output name, message): the FMU logs the message as a warning at every internal
         step at which that output is nonzero (a controller's fallback, for instance).
@@ -146,7 +148,7 @@ class FmuSpec:
     parameter_check: ca.Function | None = None
     check_messages: tuple[str, ...] = ()
     warning_outputs: tuple[tuple[str, str], ...] = ()
-    solve: ca.Function | None = None
+    solve: tuple[ca.Function, ...] = ()
 
     def __post_init__(self) -> None:
         if not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", self.model_name):
@@ -156,9 +158,11 @@ class FmuSpec:
         if self.output_variability not in ("continuous", "discrete"):
             raise ValueError(f"output_variability {self.output_variability!r}: expected 'continuous' or 'discrete'")
         nx, nu, np_ = self.sizes()[:3]
-        solution = [self.solution_size()] if self.solve is not None else []
-        if self.solve is not None:
-            _check_signature(self.solve, [nx, nu, np_], solution, "solve")
+        if not isinstance(self.solve, tuple):
+            raise ValueError(f"{self.model_name}: solve = {self.solve!r}: expected a tuple of casadi.Function")
+        solution = [self.solution_size()] if self.solve else []
+        for stage in self.solve:
+            _check_signature(stage, [nx, nu, np_], [stage.size1_out(0)], "solve")
         _check_signature(self.update, [nx, nu, np_] + solution, [nx], "update")
         _check_signature(self.output, [nx, nu, np_] + solution, [self.output.size1_out(0)], "output")
         _check_signature(self.initial, [np_], [nx], "initial")
@@ -197,8 +201,8 @@ class FmuSpec:
         """For each output slot, the input slots it depends on directly (structural, from ``output``
         and, through its result, ``solve``)."""
         output = self.output
-        if self.solve is not None:
-            symbols = self.solve.mx_in()
+        if self.solve:
+            symbols = self.solve[0].mx_in()
             output = ca.Function("outputs", symbols, [self.outputs(*symbols)])
         pattern = output.jac_sparsity(0, 1)
         rows, cols = pattern.row(), pattern.get_col()
@@ -219,13 +223,17 @@ class FmuSpec:
         slots = {v.name: v.index for v in self.variables if v.causality == "output"}
         return [(slots[name], message) for name, message in self.warning_outputs]
 
-    def solve_stage(self) -> ca.Function:
-        """``solve``, or one with an empty result for a model without the stage."""
-        if self.solve is not None:
+    def solve_stages(self) -> tuple[ca.Function, ...]:
+        """The solve stages, or one with an empty result for a model without any."""
+        if self.solve:
             return self.solve
         nx, nu, np_ = self.sizes()[:3]
         symbols = [ca.SX.sym(name, n) for name, n in (("x", nx), ("u", nu), ("p", np_))]
-        return ca.Function("no_solve", symbols, [ca.SX(0, 1)])
+        return (ca.Function("no_solve", symbols, [ca.SX(0, 1)]),)
+
+    def solution(self, x, u, p):
+        """``s`` at x, u, p (numeric or symbolic): the stages' results one after the other."""
+        return ca.vertcat(*[stage(x, u, p) for stage in self.solve])
 
     def step_size_index(self) -> int:
         """Slot in p of the step-size parameter, or -1 for the fixed ``step_size``."""
@@ -243,19 +251,19 @@ class FmuSpec:
         return values
 
     def solution_size(self) -> int:
-        """Length of ``s``, the result of ``solve`` (0: no solve stage)."""
-        return self.solve.size1_out(0) if self.solve is not None else 0
+        """Length of ``s``, the stages' results together (0: no solve stage)."""
+        return sum(stage.size1_out(0) for stage in self.solve)
 
     def outputs(self, x, u, p):
         """``y`` at x, u, p (numeric or symbolic), through ``solve`` if there is one."""
-        if self.solve is not None:
-            return self.output(x, u, p, self.solve(x, u, p))
+        if self.solve:
+            return self.output(x, u, p, self.solution(x, u, p))
         return self.output(x, u, p)
 
     def next_state(self, x, u, p):
         """``x_next`` of one internal step at x, u, p (numeric or symbolic), through ``solve``."""
-        if self.solve is not None:
-            return self.update(x, u, p, self.solve(x, u, p))
+        if self.solve:
+            return self.update(x, u, p, self.solution(x, u, p))
         return self.update(x, u, p)
 
     def sizes(self) -> tuple[int, int, int, int]:

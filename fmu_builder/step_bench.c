@@ -28,7 +28,7 @@ static double now_ns(void) {
 
 int main(int argc, char **argv) {
     long n = argc > 1 ? atol(argv[1]) : 10000, k;
-    int i;
+    int i, j;
     static double x[MODEL_NX > 0 ? MODEL_NX : 1], x_next[MODEL_NX > 0 ? MODEL_NX : 1];
     static double u[MODEL_NU > 0 ? MODEL_NU : 1], p[MODEL_NP > 0 ? MODEL_NP : 1];
     static double y[MODEL_NY > 0 ? MODEL_NY : 1], solution[MODEL_NS > 0 ? MODEL_NS : 1];
@@ -77,10 +77,15 @@ int main(int argc, char **argv) {
         arg[0] = x;
         arg[1] = u;
         arg[2] = p;
-        res[0] = solution;
-        for (i = 0; i < MODEL_NS; i++) solution[i] = NAN;
-        (void)MODEL_SOLVE(arg, res, iw, w, 0);
-        arg[3] = solution; /* after the solve, which may use arg[3] as scratch */
+        for (j = 0; j < MODEL_N_SOLVES; j++) {
+            for (i = 0; i < MODEL_SOLVE_SIZE[j]; i++) solution[MODEL_SOLVE_OFFSET[j] + i] = NAN;
+            arg[0] = x;
+            arg[1] = u;
+            arg[2] = p;
+            res[0] = solution + MODEL_SOLVE_OFFSET[j];
+            (void)MODEL_SOLVES[j](arg, res, iw, w, 0);
+        }
+        arg[3] = solution; /* after the solves, which may use arg[3] as scratch */
         res[0] = y;
         MODEL_OUTPUT(arg, res, iw, w, 0);
         res[0] = x_next;

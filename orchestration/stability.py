@@ -96,6 +96,8 @@ def exo_loop(controller_params: ExoControllerParameters, posture: np.ndarray,
     linearization there is the frozen-time dynamics of deviations, in which Coulomb friction
     at speed no longer acts as viscous damping.
     """
+    if controller_params.mode == ExoMode.MPC_FF_PPC:
+        raise ValueError("mode = 3 (MPC_FF_PPC): a QP solution has no derivatives; the analysis covers modes 0-2")
     velocity = np.zeros(N) if velocity is None else np.asarray(velocity, dtype=float)
     system = _exo_system(controller_params.T)
     p_plant = plant_vector(leg)

@@ -14,7 +14,8 @@ from numpy.testing import assert_allclose
 
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import ExoMode, exo_law_function, fmu_parameters
-from controller_fmu.exo_mpc import ExoMpcController
+from controller_fmu import exo_mpc
+from controller_fmu.exo_mpc import EXO_MPC, ExoMpcController
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from fmu_builder import build_fmu
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
@@ -256,3 +257,41 @@ def test_documentation_lists_every_variable(fmus):
         page = archive.read("documentation/index.html").decode()
     for v in read_model_description(str(fmus[0])).modelVariables:
         assert f"<code>{v.name}</code>" in page, v.name
+
+
+def test_mode_3_falls_back_joint_by_joint_like_python(tmp_path, capsys):
+    """Built with qrqp capped at one iteration, mode 3 rejects some QPs: the native FMU falls back at the
+    same joints and samples as the Python law (one joint's failed QP leaves the others' alone), logs each
+    fallback, keeps the torque bounds, and gives the same torques."""
+    capped = dataclasses.replace(EXO_MPC, max_iter=1)
+    fmu = build_fmu(exo_fmu_spec(mpc=capped), tmp_path, tmp_path / "build")
+    params = dataclasses.replace(REMEDY, mode=ExoMode.MPC_FF_PPC)
+    controller = ExoMpcController(params, capped)
+    p_plant = leg_at_the_gait_start()
+    x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
+    slave = Slave(fmu, "capped", fmu_parameters(params)).start()
+    expected, got = [], []
+    capsys.readouterr()
+    try:
+        for k, reference in enumerate(gait_rows(200)):
+            w = np.concatenate([reference, x_plant[:3]])
+            tau, diag = controller.step(w)
+            expected.append(np.concatenate([tau, exo_mpc.diagnostic(diag, "qp_fallback")]))
+            for block, base in enumerate(INPUT_BASES):
+                for i in JOINTS:
+                    slave.set(f"{base}[{i}]", w[3 * block + i - 1])
+            got.append([slave.get(f"{name}[{i}]") for name in ("tau", "qp_fallback") for i in JOINTS])
+            slave.slave.doStep(k * 1e-3, 1e-3)
+            x_plant = np.asarray(sea_step()(x_plant, tau, p_plant)).ravel()
+    finally:
+        slave.close()
+    log = capsys.readouterr().out  # fmpy's logger prints the FMU's messages
+    expected, got = np.array(expected), np.array(got)
+    fallbacks = expected[:, 3:].sum(axis=0)
+    assert fallbacks.sum() > 0 and (fallbacks < len(expected)).any()  # some fall back, not all
+    assert_allclose(got[:, 3:], expected[:, 3:], rtol=0, atol=0)  # the same joints at the same samples
+    assert log.count("the QP solution of mode 3 was rejected") == int(fallbacks.sum())
+    # 1e-9 of the torque's range: qrqp's generated C against CasADi's own, as in the closed-loop test.
+    scale = max(1.0, np.abs(expected[:, :3]).max())
+    assert_allclose(got[:, :3] / scale, expected[:, :3] / scale, rtol=0, atol=1e-9)
+    assert np.all(np.abs(got[:, :3]) <= np.array(params.tau_max) * (1 + 1e-12))
