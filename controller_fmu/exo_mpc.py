@@ -44,17 +44,23 @@ State: the state of :mod:`controller_fmu.exo_laws` (in which ``tau(k-1)`` is the
 torque), then per joint ``y(k-1)``, ``dy(k-1..k-4)``, ``dtau_fb(k-1..k-4)`` and the warm
 start ``du(k-1..k+M-2)``.
 
-===============  ==============================================  ============
-parameter        meaning                                         unit
-===============  ==============================================  ============
-``horizon``      prediction horizon N                            samples
-``moves``        control horizon M                               samples
-``dtau_max``     rate bound per sample                           N.m
-``w_e``          weight on the predicted deviation               1/rad^2
-``w_u``          weight on tau_fb                                1/(N.m)^2
-``w_du``         weight on the increment of tau_fb               1/(N.m)^2
-``models``       per joint ARX model, y in rad per u in N.m      -
-===============  ==============================================  ============
+========================  ==============================================  ============
+parameter                 meaning                                         unit
+========================  ==============================================  ============
+``horizon``               prediction horizon N                            samples
+``moves``                 control horizon M                               samples
+``dtau_max``              rate bound per sample                           N.m
+``mpc_weight_error``      w_e, weight on the predicted deviation          1/rad^2
+``mpc_weight_input``      w_u, weight on tau_fb                           1/(N.m)^2
+``mpc_weight_increment``  w_du, weight on the increment of tau_fb         1/(N.m)^2
+``models``                per joint ARX model, y in rad per u in N.m      -
+========================  ==============================================  ============
+
+The default models are those of :data:`~plant_fmu.sea_parameters.NOMINAL_MODEL` at T = 1 ms: a
+controller with another T or nominal model needs ``models=joint_models(nominal, T=T)``. A NaN input
+at the very first sample holds ``tau_0``, while the next sample's rate bound is measured from
+``tau_0 + tau_ff(0)``; and if ``|tau_0 + tau_ff(0)| > tau_max`` the first QP's bounds cross and the
+joint falls back (both only at the start).
 """
 
 from __future__ import annotations
@@ -161,6 +167,7 @@ class ExoMpcParameters:
                                        for v in values):
                 raise ValueError(f"{name} = {values!r}: expected {N} finite numbers ({', '.join(JOINT_NAMES)})")
             object.__setattr__(self, name, tuple(float(v) for v in values))
+        object.__setattr__(self, "models", tuple(self.models))  # hashable: specs are cached by it
         if len(self.models) != N or any(not isinstance(m, ArxModel) or m.na > JOINT_ORDER or m.nb > JOINT_ORDER
                                         for m in self.models):
             raise ValueError(f"models: expected {N} ArxModel of orders up to {JOINT_ORDER}")
@@ -192,7 +199,7 @@ def parameter_description(name: str) -> tuple[str, str, float]:
     index = int(index[:-1])
     for tuning, unit, meaning in JOINT_TUNING:
         if base == tuning:
-            return f"{JOINT_NAMES[index - 1]}: mode 3: {meaning}", unit, -math.inf
+            return f"{JOINT_NAMES[index - 1]}: mode 3: {meaning}", unit, 0.0
     joint, coefficient = base.split("_")[1:]
     kind = "A(z^-1), 1 + a_1 z^-1 + ..." if coefficient == "a" else "B(z^-1), b_1 z^-1 + ..., in rad per N.m"
     return (f"{joint}: mode 3: coefficient {coefficient}_{index} of the joint model's {kind} "

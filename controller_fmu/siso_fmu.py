@@ -218,8 +218,9 @@ def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
                 value = ca.if_else(P["law"] == law, result[index], value)
         return value
 
-    # The funnel diagnostics are the same in every law (law 4's are OSAC-PPC's): from laws 0-3, whose
-    # outputs keep their own input dependencies (rho and the bounds depend on none).
+    # The funnel diagnostics (e, rho, bounds, outside_funnel, measurement_hold) are computed alike in
+    # every law: they come from the branch of laws 0-3 (law 0's under law 4), whose outputs keep their
+    # own input dependencies (rho and the bounds depend on none).
     u, x_next, diag = selected(0), selected(1), selected(2)
     if mpc is not None:
         # Short-circuited: laws 0-3 do not pay for law 4's judgement of its QP.
