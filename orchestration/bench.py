@@ -256,9 +256,8 @@ def exo_mpc_bench_lines() -> list[str]:
     (N = 40), replayed sample by sample into each horizon's C: the same gait and leg states."""
     params = dataclasses.replace(stabilizing_remedy()[0], mode=ExoMode.MPC_FF_PPC)
     run = simulate_exo(params)
-    _, dq_ref, ddq_ref = evaluate(GaitParameters(), np.append(run.t, run.t[-1] + params.T))
-    q_ref_next = np.vstack([run["q_ref"][1:], evaluate(GaitParameters(), run.t[-1:] + params.T)[0]])
-    inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref[1:], ddq_ref[1:], run["q"]])
+    q_ref_next, dq_ref_next, ddq_ref_next = evaluate(GaitParameters(), run.t + params.T)
+    inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref_next, ddq_ref_next, run["q"]])
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (remedy gains; the inputs "
              f"of the N = {EXO_MPC.horizon} run), M = {EXO_MPC.moves}, qrqp capped at {EXO_MPC.max_iter} iterations",
