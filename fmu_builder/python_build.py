@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Callable
 
 
-from .build import GENERATOR, BuildError
+from .build import BuildError
+from .codegen import GENERATOR
 from .spec import FmuSpec
 
 SLAVE = Path(__file__).with_name("casadi_slave.py")

@@ -64,7 +64,11 @@ int main(int argc, char **argv) {
         return 0;
     }
     while (scanf("%lf %lf %lf", &in.y_ref, &in.y_ref_next, &in.y) == 3) {
-        ppc_siso_step(&c, &in, &out);
+        code = ppc_siso_step(&c, &in, &out);
+        if (code != 0) {
+            printf("error %d %s\n", code, ppc_siso_error_message(code));
+            return 0;
+        }
         printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", out.u, out.e, out.rho, out.bound_upper, out.bound_lower,
                out.tau_e);
     }
@@ -106,7 +110,11 @@ int main(int argc, char **argv) {
         for (f = 0; f < 6; ++f)
             for (j = 0; j < 3; ++j)
                 if (scanf("%lf", &fields[f][j]) != 1) return 0;
-        ppc_exo_step(&c, &in, &out);
+        code = ppc_exo_step(&c, &in, &out);
+        if (code != 0) {
+            printf("error %d %s\n", code, ppc_exo_error_message(code));
+            return 0;
+        }
         results[0] = out.tau; results[1] = out.e; results[2] = out.rho;
         results[3] = out.bound_upper; results[4] = out.bound_lower;
         for (f = 0; f < 5; ++f)
@@ -154,7 +162,7 @@ def _foreign_symbols(obj, model, nm="nm"):
 @pytest.mark.parametrize("model", list(LIBRARIES))
 def test_the_core_uses_nothing_but_libm(libraries, model):
     """(The fixture already built it with -Werror: any warning would have failed.)"""
-    for obj in (f"{model}_functions.o", f"{LIBRARIES[model][1]}.o"):
+    for obj in (f"{model}_functions.o", "model_runtime.o", f"{LIBRARIES[model][1]}.o"):
         assert not _foreign_symbols(libraries[model] / obj, model), obj
 
 
@@ -224,7 +232,7 @@ def test_core_cross_compiles_for_cortex_m7(libraries, model):
     folder = libraries[model]
     result = subprocess.run(["make", "-C", str(folder), "cortex-m7"], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
-    for obj in (f"{model}_functions.m7.o", f"{LIBRARIES[model][1]}.m7.o"):
+    for obj in (f"{model}_functions.m7.o", "model_runtime.m7.o", f"{LIBRARIES[model][1]}.m7.o"):
         header = (folder / obj).read_bytes()[:20]
         assert header[:4] == b"\x7fELF" and header[18] == 40  # e_machine 40: ARM
         assert not _foreign_symbols(folder / obj, model, "arm-none-eabi-nm"), obj
