@@ -1,6 +1,6 @@
 """pythonfmu slave that runs the CasADi functions of an FmuSpec from Python.
 
-Shipped inside each pythonfmu FMU's ``resources/`` with ``fmu_xml.py``,
+Shipped inside each pythonfmu FMU's ``resources/`` with ``fmu_xml.py``, ``step_rule.py``,
 ``<model>.json`` (the variable table and timing) and
 ``<model>_{update,output,initial,check,solve0,solve1,...}.casadi`` (the functions, serialized).
 It follows the native wrapper (``fmi2_wrapper.c``): the same variables, value
@@ -25,6 +25,7 @@ from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variabili
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from fmu_xml import model_structure, unit_definitions
+from step_rule import internal_steps
 
 
 class CasadiSlave(Fmi2Slave):
@@ -171,9 +172,8 @@ class CasadiSlave(Fmi2Slave):
             self.log(f"doStep: currentCommunicationPoint = {current_time!r} but the FMU is at t = {now!r}",
                      Fmi2Status.error)
             return False
-        steps = step_size / dt
-        n = round(steps) if math.isfinite(steps) else 0
-        if n < 1 or abs(steps - n) > 1e-9 * n or (self.exact_step and n != 1):
+        n = internal_steps(step_size, dt, self.exact_step)
+        if n == 0:
             self.log(f"doStep: communication step {step_size!r} s does not fit the internal step "
                      f"{dt!r} s", Fmi2Status.error)
             return False

@@ -31,7 +31,8 @@ from .codegen import GENERATOR
 from .spec import FmuSpec
 
 SLAVE = Path(__file__).with_name("casadi_slave.py")
-SHARED_XML = Path(__file__).with_name("fmu_xml.py")
+#: Modules the slave imports, shipped next to it.
+SHARED = (Path(__file__).with_name("fmu_xml.py"), Path(__file__).with_name("step_rule.py"))
 
 
 def call_in_fresh_process(function: Callable, *args):
@@ -66,7 +67,7 @@ def build_python_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
         "variables": [asdict(v) for v in spec.variables],
     }
     (work / f"{name}.json").write_text(json.dumps(table, indent=1), encoding="utf-8")
-    files = [work / f"{name}.json", SLAVE, SHARED_XML]
+    files = [work / f"{name}.json", SLAVE, *SHARED]
     roles = {"update": spec.update, "output": spec.output, "initial": spec.initial, "check": spec.checks()[0]}
     roles.update({f"solve{k}": stage for k, stage in enumerate(spec.solve)})
     for role, function in roles.items():
@@ -87,7 +88,7 @@ def build_python_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     # The build imports the script to write the modelDescription: it must find the slave next to it.
-    for module in (SLAVE, SHARED_XML):
+    for module in (SLAVE, *SHARED):
         shutil.copy(module, work / module.name)
     fmu = out_dir / f"{name}.fmu"
     # In a child process, so that this process's imports stay clean for loading the FMU later.

@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from fmu_builder import FmuSpec
+from fmu_builder.step_rule import internal_steps
 
 
 @dataclass(frozen=True)
@@ -143,8 +144,8 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
             dt = macro_step  # one internal step; its size is the parameter's value at evaluation
         else:
             dt = float(parameters[name][index]) if index >= 0 else spec.step_size
-        steps = round(macro_step / dt)
-        if steps < 1 or abs(steps * dt - macro_step) > 1e-12 * macro_step or (spec.exact_step and steps != 1):
+        steps = internal_steps(macro_step, dt, spec.exact_step)
+        if steps == 0:
             rule = "equal to" if spec.exact_step else "a whole number of"
             raise ValueError(f"{name}: macro step {macro_step} s is not {rule} its internal step {dt} s")
         x, u = states[name], input_vector(name)
