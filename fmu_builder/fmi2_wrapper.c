@@ -8,7 +8,8 @@
  * Design rules: no global state (everything lives in the instance), no heap allocation after
  * fmi2Instantiate except in the FMU-state functions, the FMI 2 state machine enforced from one
  * table (an illegal call logs and returns fmi2Error), outputs evaluated from the current inputs
- * and state when read. Every external symbol is an fmi2 function.
+ * and state when read. Every external symbol is an fmi2 function, renamed by
+ * FMI2_FUNCTION_PREFIX when that is defined (a source build of several FMUs into one binary).
  */
 #include <float.h>
 #include <math.h>
@@ -19,6 +20,16 @@
 
 #include "fmi2Functions.h"
 #include "model_runtime.h"
+
+/* fmpy's copy of fmi2Functions.h ignores FMI2_FUNCTION_PREFIX (its fmi2FullName adds none); rename
+   the functions here as the standard's header does. Its declarations keep the plain names, so a
+   prefixed build is not checked against them; the plain build is. */
+#ifdef FMI2_FUNCTION_PREFIX
+#undef fmi2FullName
+#define WRAPPER_PASTE(a, b) a##b
+#define WRAPPER_PASTE_EXPANDED(a, b) WRAPPER_PASTE(a, b)
+#define fmi2FullName(name) WRAPPER_PASTE_EXPANDED(FMI2_FUNCTION_PREFIX, name)
+#endif
 
 typedef enum {
     STATE_INSTANTIATED = 1 << 0,

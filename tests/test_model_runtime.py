@@ -1,17 +1,24 @@
-"""The model runtime: one step-size rule in C and Python."""
+"""The model runtime: one step-size rule in C and Python, and source FMUs that link into one binary."""
 
 from __future__ import annotations
 
+import ctypes
 import math
 import subprocess
 
+import numpy as np
 import pytest
+from fmpy import read_model_description
+from numpy.testing import assert_array_equal
 
+from controller_fmu.siso_fmu import siso_fmu_spec
 from fmu_builder import build_fmu
 from fmu_builder.step_rule import internal_steps
 from plant_fmu.arx_fmu import arx_fmu_spec
 
-MODELS = {"ARXPlant": arx_fmu_spec}
+from fmu_slave import run_steps
+
+MODELS = {"ARXPlant": arx_fmu_spec, "PPCSisoController": siso_fmu_spec}
 
 STEP_RULE_MAIN = r"""
 #include <stdio.h>
@@ -70,3 +77,89 @@ def test_the_c_and_python_step_rules_agree(fmus, tmp_path):
     assert expected[:8] == [1, 2, 0, 1, 0, 0, 0, 0]
     assert internal_steps(sum([0.1] * 10), 0.1, False) == 10
     assert internal_steps(7e-3 * (1 + 0.9e-9), 1e-3, False) == 7 and internal_steps(7e-3 * (1 + 1.1e-9), 1e-3, False) == 0
+
+
+class _Callbacks(ctypes.Structure):
+    _fields_ = [("logger", ctypes.c_void_p), ("allocateMemory", ctypes.c_void_p), ("freeMemory", ctypes.c_void_p),
+                ("stepFinished", ctypes.c_void_p), ("componentEnvironment", ctypes.c_void_p)]
+
+
+def _run_prefixed(library, fmu, inputs, outputs, step):
+    """``run_steps`` through the fmi2 functions ``<model>_fmi2...`` of ``library``, called directly."""
+    description = read_model_description(str(fmu))
+    model = description.coSimulation.modelIdentifier
+    vr = {v.name: v.valueReference for v in description.modelVariables}
+
+    def function(name, restype, *argtypes):
+        f = getattr(library, f"{model}_{name}")
+        f.restype, f.argtypes = restype, argtypes
+        return f
+
+    c = ctypes.c_void_p
+    instantiate = function("fmi2Instantiate", c, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p,
+                           ctypes.POINTER(_Callbacks), ctypes.c_int, ctypes.c_int)
+    setup = function("fmi2SetupExperiment", ctypes.c_int, c, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                     ctypes.c_int, ctypes.c_double)
+    enter = function("fmi2EnterInitializationMode", ctypes.c_int, c)
+    exit_ = function("fmi2ExitInitializationMode", ctypes.c_int, c)
+    references = ctypes.POINTER(ctypes.c_uint)
+    values = ctypes.POINTER(ctypes.c_double)
+    set_real = function("fmi2SetReal", ctypes.c_int, c, references, ctypes.c_size_t, values)
+    get_real = function("fmi2GetReal", ctypes.c_int, c, references, ctypes.c_size_t, values)
+    do_step = function("fmi2DoStep", ctypes.c_int, c, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+    free = function("fmi2FreeInstance", None, c)
+
+    libc = ctypes.CDLL(None)
+    callbacks = _Callbacks(None, ctypes.cast(libc.calloc, c), ctypes.cast(libc.free, c), None, None)
+    instance = instantiate(b"prefixed", 1, description.guid.encode(), b"", ctypes.byref(callbacks), 0, 0)
+    assert instance, f"{model}_fmi2Instantiate refused"
+
+    def read():
+        refs = (ctypes.c_uint * len(outputs))(*(vr[o] for o in outputs))
+        buffer = (ctypes.c_double * len(outputs))()
+        assert get_real(instance, refs, len(outputs), buffer) == 0
+        return list(buffer)
+
+    try:
+        assert setup(instance, 0, 0.0, 0.0, 0, 0.0) == 0
+        assert enter(instance) == 0 and exit_(instance) == 0
+        rows = [read()]
+        for k in range(len(next(iter(inputs.values())))):
+            refs = (ctypes.c_uint * len(inputs))(*(vr[name] for name in inputs))
+            buffer = (ctypes.c_double * len(inputs))(*(float(v[k]) for v in inputs.values()))
+            assert set_real(instance, refs, len(inputs), buffer) == 0
+            assert do_step(instance, k * step, step, 1) == 0
+            rows.append(read())
+    finally:
+        free(instance)
+    return np.array(rows)
+
+
+def test_two_source_fmus_with_prefixes_link_into_one_binary(fmus, tmp_path):
+    """Each FMU's SourceFiles compiled with FMI2_FUNCTION_PREFIX=<model>_ and linked together (no symbol
+    hidden, so any shared one fails the link): each model runs as its own packaged FMU does."""
+    objects = []
+    for name, (fmu, build) in fmus.items():
+        description = read_model_description(str(fmu))
+        (files,) = [s.sourceFiles for c in description.buildConfigurations for s in c.sourceFileSets]
+        for file in files:
+            obj = tmp_path / f"{name}_{file}.o"
+            subprocess.run(["cc", "-std=c99", "-O2", "-fPIC", f"-DFMI2_FUNCTION_PREFIX={name}_",
+                            f"-I{build / 'sources'}", "-c", str(build / "sources" / file), "-o", str(obj)], check=True)
+            objects.append(str(obj))
+    shared = tmp_path / "both.so"
+    subprocess.run(["cc", "-shared", "-o", str(shared), *objects, "-lm"], check=True)
+    exported = subprocess.run(["nm", "-D", "--defined-only", str(shared)], capture_output=True, text=True,
+                              check=True).stdout.split()
+    assert not [s for s in exported if s.startswith("fmi2")]  # every fmi2 function carries its prefix
+    library = ctypes.CDLL(str(shared))
+
+    u = np.random.default_rng(5).normal(size=20)
+    plant = {"u": u}
+    controller = {"y_ref": np.ones(20), "y_ref_next": np.ones(20), "y": np.cumsum(u) * 0.1}
+    for name, inputs, outputs, step in (("ARXPlant", plant, ["y"], 1e-3),
+                                        ("PPCSisoController", controller, ["u", "e", "rho"], 0.5e-3)):
+        fmu = fmus[name][0]
+        # Bit for bit: the same C, compiled with the same optimization.
+        assert_array_equal(_run_prefixed(library, fmu, inputs, outputs, step),
+                           run_steps(fmu, inputs, outputs, step=step))
