@@ -92,7 +92,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from .paper.bench import run_bench
 
     print(run_bench(args.steps))
     return 0

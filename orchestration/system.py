@@ -24,12 +24,20 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .coupled_system import Connection
-
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 FMU_TYPE = "application/x-fmu-sharedlibrary"
+
+
+@dataclass(frozen=True)
+class Connection:
+    """An output of one component driving an input of another (names as in the FMUs)."""
+
+    source: str
+    output: str
+    target: str
+    input: str
 
 
 @dataclass(frozen=True)

@@ -259,7 +259,8 @@ POINTS = operating_points()
 def test_linearization_matches_the_generic_coupling():
     """The cached symbolic loop equals the loop coupled with numbers (coupled_system.couple)."""
     from controller_fmu.exo_fmu import exo_fmu_spec
-    from orchestration.coupled_system import Connection, couple, linearization
+    from orchestration.paper.coupling import couple, linearization
+    from orchestration.system import Connection
     from orchestration.paper.stability import MEASUREMENTS
     from plant_fmu.sea_fmu import sea_fmu_spec
 

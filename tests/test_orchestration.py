@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
 from controller_fmu.siso_laws import Law
 from orchestration.cli import main
-from orchestration.coupled_system import Connection
+from orchestration.system import Connection
 from orchestration.paper.exo_example import simulate_exo, write_example3_scenarios
 from orchestration.master import RunError, RunOptions, simulate
 from orchestration.scenario import read_scenario
@@ -75,7 +75,7 @@ def _libcosim_run(ssd: Path, fmus: Path, n: int, outputs: list[tuple[str, str]])
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from orchestration.bench import libcosim_folder
+    from orchestration.paper.bench import libcosim_folder
 
     log_output_level(CosimLogLevel.ERROR)
     system = read_ssd(ssd)

@@ -10,7 +10,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from plant_fmu.arx import ArxPlant, rest_input
-from orchestration.bench import EXO_MPC_HORIZONS, MPC_HORIZONS
+from orchestration.paper.bench import EXO_MPC_HORIZONS, MPC_HORIZONS
 from orchestration.cli import main
 from orchestration.paper.claims import VERDICTS, claims_table
 from orchestration.paper.example12_claims import (example12_claims, iae, overshoot, reversals, settling_time,

@@ -9,7 +9,8 @@ from numpy.testing import assert_allclose
 
 from controller_fmu.exo_laws import ExoControllerParameters, ExoMode, parameter_vector
 from controller_fmu.siso_laws import Law
-from orchestration.coupled_system import Connection, couple
+from orchestration.paper.coupling import couple
+from orchestration.system import Connection
 from orchestration.paper.examples import PLANT, law_parameters, paper_runs
 from orchestration.paper.report import simulate_paper_run
 from orchestration.paper.stability import (PRINTED_MODES, exo_analysis, exo_loop, operating_points, plant_variants,

@@ -44,7 +44,7 @@ from controller_fmu.siso_fmu import fmu_parameters
 from controller_fmu.siso_laws import Law, SisoLawParameters
 from plant_fmu.arx import EQ29_A, EQ29_B, EXAMPLE1_PLANT, ArxModel, arx_from_recursion, model_error
 
-from ..coupled_system import Connection
+from ..system import Connection
 from ..system import Component, SystemStructure, write_ssd
 
 T = 5e-4  #: sample time (s), as printed

@@ -28,7 +28,7 @@ from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import JOINT_NAMES, TRUE_PLANT, SeaParameters
 from plant_fmu.sea_parameters import parameter_vector as plant_vector
 
-from ..coupled_system import Connection
+from ..system import Connection
 from ..metrics import tracking_metrics
 from ..system import Component, SystemStructure, write_ssd
 

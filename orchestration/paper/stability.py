@@ -1,6 +1,6 @@
 """Linear stability of a closed loop, from the FMUs' own functions.
 
-The components are coupled as in a co-simulation (:mod:`orchestration.coupled_system`)
+The components are coupled as in a co-simulation (:mod:`orchestration.paper.coupling`)
 and linearized at an operating point. A loop spectral radius above 1 means the loop leaves
 the rest point. Below 1, the smooth part contracts; the laws' switching term
 (sign(s), differentiated as 0) is not in the linearization and keeps a
@@ -41,8 +41,8 @@ from plant_fmu.sea_model import sea_initial_state
 from plant_fmu.sea_parameters import MOTOR_ROTOR_INERTIA, PARAMETER_NAMES, TABLE_1, TRUE_PLANT, SeaParameters
 from plant_fmu.sea_parameters import parameter_vector as plant_vector
 
-from ..coupled_system import (Connection, CoupledSystem, couple, jacobian_function, loop_modes, loop_spectral_radius,
-                             participation)
+from ..system import Connection
+from .coupling import CoupledSystem, couple, jacobian_function, loop_modes, loop_spectral_radius, participation
 
 
 def parameter_values(spec: FmuSpec, values: dict[str, float]) -> np.ndarray:
@@ -61,7 +61,7 @@ def siso_loop_radius(nominal: ArxModel, plant: ArxModel, params: SisoLawParamete
     """Spectral radius of the SISO loop linearized at rest at ``set_point`` (unit of y) (-).
 
     The funnel width, which converges on its own at the rate kappa, is left out
-    (see :func:`~orchestration.coupled_system.loop_spectral_radius`).
+    (see :func:`~orchestration.paper.coupling.loop_spectral_radius`).
     """
     controller, arx = siso_fmu_spec(mpc=None), arx_fmu_spec()  # laws 0-3: the SX functions
     plant_values = {"na": plant.na, "nb": plant.nb, "T": params.T}

@@ -27,15 +27,7 @@ import numpy as np
 
 from fmu_builder import FmuSpec
 
-
-@dataclass(frozen=True)
-class Connection:
-    """An output of one component driving an input of another (names as in the FMUs)."""
-
-    source: str
-    output: str
-    target: str
-    input: str
+from ..system import Connection
 
 
 @dataclass(frozen=True)

@@ -47,10 +47,10 @@ from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
-from .paper.closed_loop import simulate_siso
-from .paper.exo_example import simulate_exo
-from .fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
-from .paper.examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
+from ..fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
+from .closed_loop import simulate_siso
+from .exo_example import simulate_exo
+from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = 1e-3  #: s
 
@@ -91,7 +91,7 @@ def time_fmu_steps(fmu: Path, n_steps: int, parameters: dict[str, float] | None 
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from .master import set_start_values
+    from ..master import set_start_values
 
     description = read_model_description(str(fmu))
     input_refs = [v.valueReference for v in description.modelVariables if v.causality == "input"]
@@ -286,7 +286,7 @@ NATIVE_REPEATS = 5  #: runs per engine with the native FMUs (one with the slow p
 def libcosim_folder(ssd: Path, fmu_dir: Path, work: Path) -> Path:
     """A folder holding the .ssd as ``SystemStructure.ssd`` (what libcosim reads), with absolute FMU
     paths into ``fmu_dir`` (libcosim resolves relative ones from its own folder)."""
-    from .system import read_ssd, rerooted, write_ssd
+    from ..system import read_ssd, rerooted, write_ssd
 
     folder = work / "libcosim"
     write_ssd(rerooted(read_ssd(ssd), fmu_dir), folder / "SystemStructure.ssd", absolute_sources=True)
@@ -301,9 +301,9 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
     scenario's 24 outputs at every step, libcosim records nothing. Our run time is taken
     between the first and the last step (a progress callback), libcosim's around its step call.
     """
-    from .master import simulate
-    from .paper.report import SCENARIO_DIR
-    from .scenario import read_scenario
+    from ..master import simulate
+    from .report import SCENARIO_DIR
+    from ..scenario import read_scenario
 
     scenario = read_scenario(SCENARIO_DIR / f"{COSIM_SCENARIO}.toml", work / "results", fmu_dir)
     n = scenario.options.steps()
