@@ -2,7 +2,8 @@
 reproduces Examples 1-3, ``validate`` checks FMUs, ``export-c`` writes the controllers' C libraries,
 ``bench`` times the laws, the FMUs and the co-simulation.
 
-Exit codes: 0 on success, 1 on a failure (a one-line message on stderr), 2 on bad usage.
+Exit codes: 0 on success, 1 on a failure (a one-line message on stderr; a bug shows its traceback),
+2 on bad usage.
 """
 
 from __future__ import annotations
@@ -28,9 +29,14 @@ def _mpc(args: argparse.Namespace):
     from controller_fmu.mpc_laws import MpcParameters
     from controller_fmu.siso_fmu import FMU_MPC
 
+    from .errors import ConfigError
+
     horizon = FMU_MPC.horizon if args.mpc_horizon is None else args.mpc_horizon
     moves = min(FMU_MPC.moves, horizon) if args.mpc_moves is None else args.mpc_moves
-    return MpcParameters(horizon=horizon, moves=moves, max_iter=FMU_MPC.max_iter)
+    try:
+        return MpcParameters(horizon=horizon, moves=moves, max_iter=FMU_MPC.max_iter)
+    except ValueError as error:
+        raise ConfigError(f"--mpc-horizon {horizon}, --mpc-moves {moves}: {error}") from None
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -50,30 +56,19 @@ def _export_c(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import time
+    from .master import ProgressBar
+    from .runner import run_scenario
 
-    from .master import ProgressBar, RunError, simulate
-    from .results import write_results
-    from .scenario import read_scenario
-
-    scenario = read_scenario(Path(args.scenario), None if args.out is None else Path(args.out),
-                             None if args.fmus is None else Path(args.fmus))
-    start = time.perf_counter()
-    try:
-        records = simulate(scenario.system, scenario.options, ProgressBar(scenario.name))
-    except RunError as error:
-        write_results(scenario, error.results, time.perf_counter() - start, str(error))
-        raise RunError(f"{scenario.path}: the run stopped {error}; the results up to then are in "
-                       f"{scenario.output}/", error.results) from None
-    wall = time.perf_counter() - start
-    write_results(scenario, records, wall)
-    print((scenario.output / "metrics.md").read_text())
-    print(f"{len(records)} samples in {wall:.2f} s; results in {scenario.output}/")
+    run = run_scenario(args.scenario, args.out, args.fmus, on_step=ProgressBar(Path(args.scenario).stem))
+    print((run.folder / "metrics.md").read_text())
+    print(f"{len(run.records)} samples in {run.wall_time:.2f} s; results in {run.folder}/")
     return 0
 
 
 def _validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
+
+    from .errors import ConfigError
 
     failed = 0
     for fmu in args.fmus:
@@ -87,7 +82,7 @@ def _validate(args: argparse.Namespace) -> int:
             print(f"  {problem}")
         failed += bool(problems)
     if failed:
-        raise ValueError(f"{failed} of {len(args.fmus)} FMUs are not valid")
+        raise ConfigError(f"{failed} of {len(args.fmus)} FMUs are not valid")
     return 0
 
 
@@ -137,15 +132,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code."""
+    """Entry point; returns the exit code. Bad input (:class:`~orchestration.errors.ConfigError`), a failed
+    run, a failed build and a file that cannot be written are one-line messages; anything else is a bug
+    and keeps its traceback."""
     from fmu_builder.build import BuildError
 
-    from .master import RunError
+    from .errors import ConfigError, RunError
 
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (ValueError, OSError, RunError, BuildError) as error:
+    except (ConfigError, OSError, RunError, BuildError) as error:
         print(f"ppc-cosim {args.command}: error: {error}", file=sys.stderr)
         return 1
 

@@ -20,7 +20,13 @@ also when a call fails; a failed call ends the run with :class:`RunError`, which
 carries the samples recorded up to then. Connections must join an output to an
 input of the same type (Real) and unit; every name must exist. A value given for an
 unconnected input (in the .ssd's parameter bindings or the scenario) is set before
-initialization and held for the run: a constant reference, for example.
+initialization and held for the run: a constant reference, for example. An unconnected
+input may instead follow an array over time (``inputs`` of :func:`simulate`): at each t_k it
+takes the value of the last row at or before t_k and holds it over the step.
+
+Every component with a Real parameter named ``T`` (a sampled controller, a discrete plant,
+a reference that previews one sample) must agree on its value: a controller sampled at one
+rate and a plant discretized at another is refused before any FMU is loaded.
 """
 
 from __future__ import annotations
@@ -31,25 +37,18 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Union
 
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from .errors import ConfigError, RunError
 from .system import SystemStructure
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
-
-
-class RunError(RuntimeError):
-    """An FMU call failed during a run; ``results`` holds the samples recorded before it."""
-
-    def __init__(self, message: str, results: np.ndarray) -> None:
-        super().__init__(message)
-        self.results = results
 
 
 @dataclass(frozen=True)
@@ -85,28 +84,34 @@ class RunOptions:
     def steps(self) -> int:
         """Number of macro steps; ValueError unless positive and whole."""
         if not (isinstance(self.step, (int, float)) and math.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"step = {self.step!r}: expected a step > 0 (s)")
+            raise ConfigError(f"step = {self.step!r}: expected a step > 0 (s)")
         span = self.stop_time - self.start_time
         n = round(span / self.step)
         if n < 1 or abs(n * self.step - span) > 1e-9 * max(abs(span), self.step):
-            raise ValueError(f"stop_time = {self.stop_time!r}: expected start_time + a whole number (>= 1) "
+            raise ConfigError(f"stop_time = {self.stop_time!r}: expected start_time + a whole number (>= 1) "
                              f"of steps of {self.step!r} s")
         return n
 
 
+#: Name of the sample-time parameter that every component declaring it must agree on (s).
+SAMPLE_TIME_PARAMETER = "T"
+
+
 @dataclass
 class _Instance:
-    """One loaded FMU with its prepared value references and buffers."""
+    """One FMU of a run: its description, its wiring and, while the run lasts, its loaded slave."""
 
     name: str
     path: Path
     description: object
-    slave: FMU2Slave | None
     feedthrough: bool
-    input_refs: list[int]
-    input_sources: list[tuple[int, int]]  # (component index, output slot) per input
-    output_refs: list[int]
-    output_slots: dict[str, int]
+    slave: FMU2Slave | None = None
+    input_refs: list[int] = field(default_factory=list)
+    input_sources: list[tuple[int, int]] = field(default_factory=list)  # (component index, output slot)
+    output_refs: list[int] = field(default_factory=list)
+    output_slots: dict[str, int] = field(default_factory=dict)
+    external_refs: list[int] = field(default_factory=list)  # inputs that follow an array over time
+    external_columns: list[str] = field(default_factory=list)  # their names in that array
 
 
 def _variables(description) -> dict[str, object]:
@@ -116,7 +121,7 @@ def _variables(description) -> dict[str, object]:
 def _split(name: str, what: str) -> tuple[str, str]:
     component, dot, variable = name.partition(".")
     if not dot or not component or not variable:
-        raise ValueError(f"{what} {name!r}: expected 'component.variable'")
+        raise ConfigError(f"{what} {name!r}: expected 'component.variable'")
     return component, variable
 
 
@@ -131,93 +136,183 @@ def _has_feedthrough(description) -> bool:
     return False
 
 
-def check_system(system: SystemStructure, options: RunOptions) -> list[_Instance]:
-    """Read every modelDescription and check names, causalities, types and units (no FMU is loaded)."""
+def check_system(system: SystemStructure, options: RunOptions, inputs: np.ndarray | None = None) -> None:
+    """Check ``system`` with ``options`` (and ``inputs``, see :func:`simulate`) as :func:`simulate`
+    would, without loading any FMU: every modelDescription is read; names, causalities, types,
+    units, parameter values and sample times are checked. Raises :class:`ConfigError`."""
+    _plan(system, options, inputs)
+
+
+def _plan(system: SystemStructure, options: RunOptions, inputs: np.ndarray | None) -> list[_Instance]:
+    """The instances of a run, wired: which outputs are read, which inputs are set from where."""
+    instances = _read_descriptions(system)
+    index = {inst.name: k for k, inst in enumerate(instances)}
+    _check_parameter_values(system, options, instances, index)
+    _check_sample_times(system, options, instances)
+    _wire_connections(system, options, instances, index)
+    _wire_records(options, instances, index)
+    _wire_inputs(system, options, instances, index, inputs)
+    return instances
+
+
+def _read_descriptions(system: SystemStructure) -> list[_Instance]:
     where = system.path or system.name
-    instances, index = [], {}
+    instances = []
     for c in system.components:
         if not c.source.is_file():
-            raise ValueError(f"{where}: component {c.name!r}: FMU {c.source} not found (build it: ppc-cosim build)")
+            raise ConfigError(f"{where}: component {c.name!r}: FMU {c.source} not found (build it: ppc-cosim build)")
         try:
             description = read_model_description(str(c.source))
         except Exception as error:  # fmpy raises several kinds for a broken file
-            raise ValueError(f"{where}: component {c.name!r}: {c.source} is not a readable FMU ({error})") from None
+            raise ConfigError(f"{where}: component {c.name!r}: {c.source} is not a readable FMU ({error})") from None
         if description.coSimulation is None:
-            raise ValueError(f"{where}: component {c.name!r}: {c.source} has no co-simulation interface")
-        index[c.name] = len(instances)
-        instances.append(_Instance(c.name, c.source, description, None, _has_feedthrough(description),
-                                   [], [], [], {}))
-    origin = options.origin
-    overrides = dict(options.parameters or {})
+            raise ConfigError(f"{where}: component {c.name!r}: {c.source} has no co-simulation interface")
+        instances.append(_Instance(c.name, c.source, description, _has_feedthrough(description)))
+    return instances
+
+
+def _check_parameter_values(system: SystemStructure, options: RunOptions, instances: list[_Instance],
+                            index: dict[str, int]) -> None:
+    where, origin = system.path or system.name, options.origin
     for c in system.components:
         variables = _variables(instances[index[c.name]].description)
         for name, value in c.parameters.items():
             _check_parameter(variables, c.name, name, value, f"{where}: component {c.name!r}")
-    for full_name, value in overrides.items():
+    for full_name, value in (options.parameters or {}).items():
         component, name = _split(full_name, f"{origin}: parameters:")
         if component not in index:
-            raise ValueError(f"{origin}: parameters.{full_name}: no component {component!r} in {where}")
+            raise ConfigError(f"{origin}: parameters.{full_name}: no component {component!r} in {where}")
         _check_parameter(_variables(instances[index[component]].description), component, name, value,
                          f"{origin}: parameters.{full_name}")
+
+
+def start_values(system: SystemStructure, options: RunOptions) -> dict[str, dict[str, float | int]]:
+    """Per component, the values set before initialization: the .ssd's, then the options' over them."""
+    values = {c.name: dict(c.parameters) for c in system.components}
+    for full_name, value in (options.parameters or {}).items():
+        component, name = _split(full_name, "parameter")
+        values.setdefault(component, {})[name] = value
+    return values
+
+
+def _check_sample_times(system: SystemStructure, options: RunOptions, instances: list[_Instance]) -> None:
+    """Every component that declares the Real parameter ``T`` runs at the same T (s)."""
+    values = start_values(system, options)
+    sample_times = {}
+    for inst in instances:
+        variable = _variables(inst.description).get(SAMPLE_TIME_PARAMETER)
+        if variable is None or variable.causality != "parameter" or variable.type != "Real":
+            continue
+        sample_times[inst.name] = float(values[inst.name].get(SAMPLE_TIME_PARAMETER, variable.start))
+    if len(set(sample_times.values())) > 1:
+        listed = ", ".join(f"{name}.{SAMPLE_TIME_PARAMETER} = {value!r} s" for name, value in sample_times.items())
+        raise ConfigError(f"{options.origin}: the components disagree on the sample time ({listed}): "
+                          f"expected one {SAMPLE_TIME_PARAMETER} for all")
+
+
+def _wire_connections(system: SystemStructure, options: RunOptions, instances: list[_Instance],
+                      index: dict[str, int]) -> None:
+    where, origin = system.path or system.name, options.origin
+    overrides = options.parameters or {}
     driven = {}
     for connection in system.connections:
         label = f"{where}: connection {connection.source}.{connection.output} -> {connection.target}.{connection.input}"
         for component in (connection.source, connection.target):
             if component not in index:
-                raise ValueError(f"{label}: no component {component!r}")
+                raise ConfigError(f"{label}: no component {component!r}")
         source = instances[index[connection.source]]
         target = instances[index[connection.target]]
         out = _variables(source.description).get(connection.output)
         inp = _variables(target.description).get(connection.input)
         if out is None:
-            raise ValueError(f"{label}: {connection.source} has no variable {connection.output!r}")
+            raise ConfigError(f"{label}: {connection.source} has no variable {connection.output!r}")
         if inp is None:
-            raise ValueError(f"{label}: {connection.target} has no variable {connection.input!r}")
+            raise ConfigError(f"{label}: {connection.target} has no variable {connection.input!r}")
         if out.causality != "output":
-            raise ValueError(f"{label}: {connection.output!r} has causality {out.causality!r}: expected output")
+            raise ConfigError(f"{label}: {connection.output!r} has causality {out.causality!r}: expected output")
         if inp.causality != "input":
-            raise ValueError(f"{label}: {connection.input!r} has causality {inp.causality!r}: expected input")
+            raise ConfigError(f"{label}: {connection.input!r} has causality {inp.causality!r}: expected input")
         if out.type != "Real" or inp.type != "Real":
-            raise ValueError(f"{label}: types {out.type} -> {inp.type}: expected Real -> Real")
+            raise ConfigError(f"{label}: types {out.type} -> {inp.type}: expected Real -> Real")
         if (out.unit or "") != (inp.unit or ""):
-            raise ValueError(f"{label}: units {out.unit or 'none'!r} -> {inp.unit or 'none'!r}: expected the same unit")
+            raise ConfigError(f"{label}: units {out.unit or 'none'!r} -> {inp.unit or 'none'!r}: expected the same unit")
         key = (connection.target, connection.input)
         if connection.input in system.component(connection.target).parameters:
-            raise ValueError(f"{label}: {connection.target}.{connection.input} is connected and also given a value")
+            raise ConfigError(f"{label}: {connection.target}.{connection.input} is connected and also given a value")
         if f"{connection.target}.{connection.input}" in overrides:
-            raise ValueError(f"{origin}: parameters.{connection.target}.{connection.input}: the input is "
-                             f"connected and also given a value ({label})")
+            raise ConfigError(f"{origin}: parameters.{connection.target}.{connection.input}: the input is "
+                              f"connected and also given a value ({label})")
         if key in driven:
-            raise ValueError(f"{label}: {connection.target}.{connection.input} is already driven by {driven[key]}")
+            raise ConfigError(f"{label}: {connection.target}.{connection.input} is already driven by {driven[key]}")
         driven[key] = f"{connection.source}.{connection.output}"
         slot = source.output_slots.setdefault(connection.output, len(source.output_refs))
         if slot == len(source.output_refs):
             source.output_refs.append(out.valueReference)
         target.input_refs.append(inp.valueReference)
         target.input_sources.append((index[connection.source], slot))
+
+
+def _wire_records(options: RunOptions, instances: list[_Instance], index: dict[str, int]) -> None:
+    origin = options.origin
     for full_name in options.record:
         component, name = _split(full_name, f"{origin}: record:")
         if component not in index:
-            raise ValueError(f"{origin}: record: {full_name!r}: no component {component!r} in {where}")
+            raise ConfigError(f"{origin}: record: {full_name!r}: no component {component!r}")
         instance = instances[index[component]]
         variable = _variables(instance.description).get(name)
         if variable is None or variable.causality != "output" or variable.type != "Real":
-            raise ValueError(f"{origin}: record: {full_name!r}: expected a Real output of {component}")
+            raise ConfigError(f"{origin}: record: {full_name!r}: expected a Real output of {component}")
         if name not in instance.output_slots:
             instance.output_slots[name] = len(instance.output_refs)
             instance.output_refs.append(variable.valueReference)
-    return instances
+
+
+def _wire_inputs(system: SystemStructure, options: RunOptions, instances: list[_Instance], index: dict[str, int],
+                 inputs: np.ndarray | None) -> None:
+    """Check ``inputs`` (see :func:`simulate`) and attach each column to its unconnected input."""
+    if inputs is None:
+        return
+    names = inputs.dtype.names or ()
+    if inputs.ndim != 1 or "time" not in names or len(names) < 2:
+        raise ConfigError("inputs: expected a 1-D structured array with a 'time' field and one field per "
+                          "'component.variable' input")
+    times = inputs["time"]
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
+        raise ConfigError("inputs: time: expected finite, non-decreasing times (s)")
+    if times[0] > options.start_time:
+        raise ConfigError(f"inputs: time starts at {times[0]!r} s, after start_time = {options.start_time!r} s: "
+                          "expected a row at or before the start")
+    connected = {(c.target, c.input) for c in system.connections}
+    given = start_values(system, options)
+    for column in names:
+        if column == "time":
+            continue
+        component, name = _split(column, "inputs:")
+        if component not in index:
+            raise ConfigError(f"inputs: {column!r}: no component {component!r}")
+        instance = instances[index[component]]
+        variable = _variables(instance.description).get(name)
+        if variable is None or variable.causality != "input" or variable.type != "Real":
+            raise ConfigError(f"inputs: {column!r}: expected a Real input of {component}")
+        if (component, name) in connected:
+            raise ConfigError(f"inputs: {column!r}: the input is connected")
+        if name in given[component]:
+            raise ConfigError(f"inputs: {column!r}: the input is also given a value")
+        if not np.all(np.isfinite(inputs[column])):
+            raise ConfigError(f"inputs: {column!r}: expected finite values")
+        instance.external_refs.append(variable.valueReference)
+        instance.external_columns.append(column)
 
 
 def _check_parameter(variables: dict, component: str, name: str, value, where: str) -> None:
     variable = variables.get(name)
     if variable is None:
-        raise ValueError(f"{where}: no variable {name!r} to set in {component}")
+        raise ConfigError(f"{where}: no variable {name!r} to set in {component}")
     if variable.causality not in ("parameter", "input") or variable.variability == "constant":
-        raise ValueError(f"{where}: {name!r} has causality {variable.causality!r}: "
+        raise ConfigError(f"{where}: {name!r} has causality {variable.causality!r}: "
                          "expected a parameter or an unconnected input")
     if variable.type in ("Integer", "Boolean") and value != int(value):
-        raise ValueError(f"{where}: {name!r} is {variable.type}: expected a whole number, got {value!r}")
+        raise ConfigError(f"{where}: {name!r} is {variable.type}: expected a whole number, got {value!r}")
 
 
 def _gauss_seidel_order(instances: list[_Instance], system: SystemStructure) -> list[int]:
@@ -231,7 +326,7 @@ def _gauss_seidel_order(instances: list[_Instance], system: SystemStructure) -> 
         ready = [i for i in pending if needs[i] <= set(order)]
         if not ready:
             names = ", ".join(instances[i].name for i in pending)
-            raise ValueError(f"{system.path or system.name}: algebraic loop between feedthrough components {names}: "
+            raise ConfigError(f"{system.path or system.name}: algebraic loop between feedthrough components {names}: "
                              "use the Jacobi algorithm")
         order += ready
         pending = [i for i in pending if i not in ready]
@@ -257,7 +352,7 @@ class _Calls:
     """
 
     def __init__(self, inst: _Instance, values: np.ndarray, offset: int, sources: list[int],
-                 t: ctypes.c_double, h: ctypes.c_double) -> None:
+                 t: ctypes.c_double, h: ctypes.c_double, external: np.ndarray, external_offset: int) -> None:
         dll = inst.slave.dll
 
         def untyped(name: str):  # a fresh function object on fmpy's handle (its own carry argument types)
@@ -289,6 +384,12 @@ class _Calls:
             (untyped("fmi2SetReal"), (component, in_refs, ctypes.c_size_t(len(pairs)), source_of_inputs),
              f"{inst.name}: fmi2SetReal")]
         self.step = [(untyped("fmi2DoStep"), (component, t, h, 1), f"{inst.name}: fmi2DoStep")]
+        # Inputs that follow an array: set from their slice of the per-step buffer ``external``.
+        external_refs = (ctypes.c_uint * max(len(inst.external_refs), 1))(*inst.external_refs)
+        self.external = [] if not inst.external_refs else [
+            (untyped("fmi2SetReal"), (component, external_refs, ctypes.c_size_t(len(inst.external_refs)),
+                                   ctypes.c_void_p(external.ctypes.data + 8 * external_offset)),
+             f"{inst.name}: fmi2SetReal of its inputs from arrays")]
 
 
 def _execute(program: list) -> None:
@@ -299,99 +400,156 @@ def _execute(program: list) -> None:
             raise RuntimeError(f"{label} returned status {status}")
 
 
-def simulate(system: SystemStructure, options: RunOptions,
-             progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+#: ``on_step(done, total)`` after each macro step; returning False stops the run there.
+StepCallback = Callable[[int, int], Union[bool, None]]
+
+
+def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback | None = None,
+             inputs: np.ndarray | None = None) -> np.ndarray:
     """Run ``system`` and return the records: a structured array with ``time`` and each recorded name.
 
-    One row per communication point t_0 .. t_N (N = the number of steps). Raises
-    ValueError for a bad system or options (before any FMU is loaded), RunError when an
-    FMU call fails (with the rows recorded before it).
+    One row per communication point t_0 .. t_N (N = the number of steps), or fewer if
+    ``on_step`` stopped the run. ``inputs`` drives unconnected Real inputs over time: a
+    structured array with ``time`` (s, non-decreasing, its first row at or before t_0) and one
+    field per input, named "component.variable"; at t_k each input takes the value of the
+    last row at or before t_k and holds it over the step.
+
+    Raises :class:`ConfigError` for a bad system, options or inputs (before any FMU is loaded,
+    or when an FMU refuses its start values), :class:`RunError` when an FMU call fails (with
+    the rows recorded before it).
     """
     if options.algorithm not in ALGORITHMS:
-        raise ValueError(f"algorithm = {options.algorithm!r}: expected one of {ALGORITHMS}")
+        raise ConfigError(f"algorithm = {options.algorithm!r}: expected one of {ALGORITHMS}")
     n = options.steps()
-    instances = check_system(system, options)
+    instances = _plan(system, options, inputs)
     order = _gauss_seidel_order(instances, system) if options.algorithm == "gauss-seidel" else []
-    others = [i for i in range(len(instances)) if i not in order]
-    # Output blocks in the buffer: components without feedthrough (plants, references) first, so
-    # that a controller's inputs from them are usually one contiguous run (passed without a copy).
-    block_order = sorted(range(len(instances)), key=lambda i: instances[i].feedthrough)
-    offsets = [0] * len(instances)
-    position = 0
-    for i in block_order:
-        offsets[i] = position
-        position += len(instances[i].output_refs)
-    values = np.zeros(max(position, 1))
+    values, offsets = _output_buffer(instances)
     recorded = np.array([offsets[c] + s for c, s in _record_layout(options, instances)], dtype=np.intp)
+    external, external_offsets = _input_schedule(instances, inputs, options, n)
     table = np.zeros((n + 1, values.size))  # the whole buffer per row (one memmove); columns picked at the end
-    row_bytes, table_base, values_base = 8 * values.size, table.ctypes.data, values.ctypes.data
     times = np.zeros(n + 1)
-    overrides: dict[str, dict[str, float | int]] = {}
-    for full_name, value in (options.parameters or {}).items():
-        component, name = _split(full_name, "parameter")  # checked by check_system
-        overrides.setdefault(component, {})[name] = value
     work = Path(tempfile.mkdtemp(prefix="ppc-cosim-"))
     h, t0 = options.step, options.start_time
     k = done = 0  # step under way, rows recorded
     failed = False
     try:
-        for inst, component in zip(instances, system.components):
-            try:
-                _instantiate(inst, work, t0, options.stop_time,
-                             {**component.parameters, **overrides.get(inst.name, {})})
-            except Exception as error:  # fmpy raises its own kinds; the FMU has logged why
-                failed = True
-                raise ValueError(f"{system.path or system.name}: component {inst.name!r} refused its start "
-                                 f"values or initialization ({error}); its log above says why") from None
+        try:
+            _start_instances(instances, system, options, work, external[0] if external.size else None)
+        except ConfigError:
+            failed = True
+            raise
         t_c, h_c = ctypes.c_double(t0), ctypes.c_double(h)
-        calls = [_Calls(inst, values, int(offsets[i]), [int(offsets[c]) + s for c, s in inst.input_sources], t_c, h_c)
-                 for i, inst in enumerate(instances)]
-        first, rest = [calls[i] for i in order], [calls[i] for i in others]
-        if options.algorithm == "gauss-seidel":
-            _execute([op for c in rest for op in c.fetch])
-            # At t_k: feedthrough components in order (inputs, then outputs); record; the others' inputs;
-            # every step; the others' outputs at t_k+1.
-            before = [op for c in first for op in c.feed + c.fetch]
-            after = ([op for c in rest for op in c.feed] + [op for c in first for op in c.step]
-                     + [op for c in rest for op in c.step + c.fetch])
-        else:
-            # The initial exchange is repeated so that feedthrough outputs see the others' initial
-            # outputs (as libcosim does while initializing): one pass per feedthrough component.
-            exchange = [op for c in calls for op in c.fetch] + [op for c in calls for op in c.feed]
-            for _ in range(1 + sum(inst.feedthrough for inst in instances)):
-                _execute(exchange)
-            before = []
-            after = [op for c in calls for op in c.step] + exchange
+        step_inputs = np.zeros(max(external.shape[1], 1))  # the inputs from arrays at the current t_k
+        calls = [_Calls(inst, values, int(offsets[i]), [int(offsets[c]) + s for c, s in inst.input_sources],
+                        t_c, h_c, step_inputs, external_offsets[i]) for i, inst in enumerate(instances)]
+        prologue, before, after = _programs(calls, order, options.algorithm, instances)
+        _execute(prologue)
+        row_bytes, table_base, values_base = 8 * values.size, table.ctypes.data, values.ctypes.data
+        last = n  # the last row to record; on_step may bring it forward
         for k in range(n + 1):
             t = t0 + k * h
             t_c.value = t
+            if external.size:
+                step_inputs[: external.shape[1]] = external[k]
             _execute(before)
             times[k] = t
             ctypes.memmove(table_base + k * row_bytes, values_base, row_bytes)
             done = k + 1
-            if k == n:
+            if k == last:
                 break
             _execute(after)
-            if progress is not None:
-                progress(k + 1, n)
-        rows = n + 1
+            if on_step is not None and on_step(k + 1, n) is False:
+                last = k + 1  # record the point reached, then stop
         failure = None
-    except ValueError:
+    except ConfigError:
         raise
     except Exception as error:
         failed = True
-        rows, failure = done, f"at t = {t0 + k * h:.6g} s (step {k}): {error}"
+        failure = f"at t = {t0 + k * h:.6g} s (step {k}): {error}"
     finally:
         for inst in instances:
             _release(inst, terminate=not failed)
         shutil.rmtree(work, ignore_errors=True)
-    dtype = np.dtype([("time", "f8")] + [(name, "f8") for name in options.record])
-    records = np.zeros(rows, dtype=dtype)
-    records["time"] = times[:rows]
-    for j, name in enumerate(options.record):
-        records[name] = table[:rows, recorded[j]]
+    records = _records(options, times[:done], table[:done], recorded)
     if failure is not None:
         raise RunError(failure, records)
+    return records
+
+
+def _output_buffer(instances: list[_Instance]) -> tuple[np.ndarray, list[int]]:
+    """The shared buffer of every output read, and where each component's block starts.
+
+    Components without feedthrough (plants, references) come first, so that a controller's
+    inputs from them are usually one contiguous run (passed without a copy).
+    """
+    offsets, position = [0] * len(instances), 0
+    for i in sorted(range(len(instances)), key=lambda i: instances[i].feedthrough):
+        offsets[i] = position
+        position += len(instances[i].output_refs)
+    return np.zeros(max(position, 1)), offsets
+
+
+def _input_schedule(instances: list[_Instance], inputs: np.ndarray | None, options: RunOptions,
+                    n: int) -> tuple[np.ndarray, list[int]]:
+    """The inputs from arrays at t_0 .. t_N (one row per t_k, columns in instance order), and where each
+    component's columns start; an empty table without inputs."""
+    offsets, columns = [], []
+    for inst in instances:
+        offsets.append(len(columns))
+        columns += inst.external_columns
+    if not columns:
+        return np.zeros((n + 1, 0)), offsets
+    t = options.start_time + np.arange(n + 1) * options.step
+    # The last row at or before t_k; the tolerance keeps a row stamped t_k from rounding away.
+    rows = np.searchsorted(inputs["time"], t + 1e-9 * options.step, side="right") - 1
+    return np.column_stack([np.asarray(inputs[c], dtype=float)[rows] for c in columns]), offsets
+
+
+def _start_instances(instances: list[_Instance], system: SystemStructure, options: RunOptions, work: Path,
+                     first_inputs: np.ndarray | None) -> None:
+    """Instantiate and initialize every FMU with its start values (and the inputs from arrays at t_0)."""
+    values = start_values(system, options)
+    column = 0
+    for inst in instances:
+        given = dict(values[inst.name])
+        for name in inst.external_columns:
+            given[name.partition(".")[2]] = float(first_inputs[column])
+            column += 1
+        try:
+            _instantiate(inst, work, options.start_time, options.stop_time, given)
+        except Exception as error:  # fmpy raises its own kinds; the FMU has logged why
+            raise ConfigError(f"{system.path or system.name}: component {inst.name!r} refused its start "
+                              f"values or initialization ({error}); its log above says why") from None
+
+
+def _programs(calls: list[_Calls], order: list[int], algorithm: str,
+              instances: list[_Instance]) -> tuple[list, list, list]:
+    """(prologue, before, after): the calls once after initialization, at each t_k before recording,
+    and after recording (the steps to t_k+1)."""
+    external = [op for c in calls for op in c.external]
+    if algorithm == "gauss-seidel":
+        first = [calls[i] for i in order]
+        rest = [c for i, c in enumerate(calls) if i not in order]
+        # At t_k: the inputs from arrays; feedthrough components in order (inputs, then outputs); record;
+        # the others' inputs; every step; the others' outputs at t_k+1.
+        prologue = [op for c in rest for op in c.fetch]
+        before = external + [op for c in first for op in c.feed + c.fetch]
+        after = ([op for c in rest for op in c.feed] + [op for c in first for op in c.step]
+                 + [op for c in rest for op in c.step + c.fetch])
+        return prologue, before, after
+    # Jacobi. The initial exchange is repeated so that feedthrough outputs see the others' initial
+    # outputs (as libcosim does while initializing): one pass per feedthrough component.
+    exchange = [op for c in calls for op in c.fetch] + [op for c in calls for op in c.feed]
+    prologue = exchange * (1 + sum(inst.feedthrough for inst in instances))
+    return prologue, external, [op for c in calls for op in c.step] + exchange
+
+
+def _records(options: RunOptions, times: np.ndarray, table: np.ndarray, recorded: np.ndarray) -> np.ndarray:
+    dtype = np.dtype([("time", "f8")] + [(name, "f8") for name in options.record])
+    records = np.zeros(len(times), dtype=dtype)
+    records["time"] = times
+    for j, name in enumerate(options.record):
+        records[name] = table[:, recorded[j]]
     return records
 
 

@@ -13,7 +13,7 @@ Files written into the scenario's output folder:
 * ``tracking.png``: per tracked signal, reference and output, error with the funnel,
   the error over the last tenth of the run, and the control;
 * ``metadata.json``: scenario file and text, FMU checksums (SHA-256), package
-  versions, wall time, and the error if the run stopped on one.
+  versions, wall time (null if not given), and the error if the run stopped on one.
 """
 
 from __future__ import annotations
@@ -71,8 +71,13 @@ def _versions() -> dict[str, str]:
     return versions
 
 
-def write_results(scenario: Scenario, records: np.ndarray, wall_time: float, error: str | None = None) -> Path:
-    """Write every file of the module docstring into ``scenario.output``; returns the folder."""
+def write_results(scenario: Scenario, records: np.ndarray, wall_time: float | None = None,
+                  error: str | None = None) -> Path:
+    """Write every file of the module docstring into ``scenario.output``; returns the folder.
+
+    ``records`` as :func:`~orchestration.master.simulate` returns them; ``wall_time`` (s), if
+    known, and ``error``, the message of a run that stopped on one, go into the metadata.
+    """
     from scipy.io import savemat
 
     from .figures import plot_tracking

@@ -24,6 +24,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import ConfigError
+
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
@@ -84,11 +86,11 @@ class SystemStructure:
     stop_time: float | None = None
 
     def component(self, name: str) -> Component:
-        """The component called ``name``; ValueError naming the file if there is none."""
+        """The component called ``name``; ConfigError naming the file if there is none."""
         for c in self.components:
             if c.name == name:
                 return c
-        raise ValueError(f"{self.path or self.name}: no component named {name!r} "
+        raise ConfigError(f"{self.path or self.name}: no component named {name!r} "
                          f"(components: {', '.join(c.name for c in self.components)})")
 
 
@@ -99,7 +101,7 @@ def _tag(namespace: str, name: str) -> str:
 def _required(element: ET.Element, attribute: str, where: str) -> str:
     value = element.get(attribute)
     if not value:
-        raise ValueError(f"{where}: attribute {attribute!r} is missing")
+        raise ConfigError(f"{where}: attribute {attribute!r} is missing")
     return value
 
 
@@ -107,9 +109,9 @@ def _number(text: str, where: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"{where}: {text!r} is not a number") from None
+        raise ConfigError(f"{where}: {text!r} is not a number") from None
     if not math.isfinite(value):
-        raise ValueError(f"{where}: {text!r}: expected a finite number")
+        raise ConfigError(f"{where}: {text!r}: expected a finite number")
     return value
 
 
@@ -119,14 +121,14 @@ def read_ssd(path: Path) -> SystemStructure:
     try:
         root = ET.parse(path).getroot()
     except OSError as error:
-        raise ValueError(f"{path}: cannot be read ({error.strerror or error})") from None
+        raise ConfigError(f"{path}: cannot be read ({error.strerror or error})") from None
     except ET.ParseError as error:
-        raise ValueError(f"{path}: not well-formed XML ({error})") from None
+        raise ConfigError(f"{path}: not well-formed XML ({error})") from None
     if root.tag != _tag(SSD, "SystemStructureDescription"):
-        raise ValueError(f"{path}: root element {root.tag!r}: expected ssd:SystemStructureDescription (SSP 1.0)")
+        raise ConfigError(f"{path}: root element {root.tag!r}: expected ssd:SystemStructureDescription (SSP 1.0)")
     system = root.find(_tag(SSD, "System"))
     if system is None:
-        raise ValueError(f"{path}: no ssd:System element")
+        raise ConfigError(f"{path}: no ssd:System element")
     components = []
     for element in system.iterfind(f"{_tag(SSD, 'Elements')}/{_tag(SSD, 'Component')}"):
         name = _required(element, "name", f"{path}: a Component")
@@ -137,17 +139,17 @@ def read_ssd(path: Path) -> SystemStructure:
             pname = _required(parameter, "name", f"{where}: a Parameter")
             value = next(iter(parameter), None)
             if value is None or value.tag not in (_tag(SSV, "Real"), _tag(SSV, "Integer")):
-                raise ValueError(f"{where}: Parameter {pname!r}: expected an ssv:Real or ssv:Integer value")
+                raise ConfigError(f"{where}: Parameter {pname!r}: expected an ssv:Real or ssv:Integer value")
             number = _number(_required(value, "value", f"{where}: Parameter {pname!r}"), f"{where}: Parameter {pname!r}")
             if value.tag == _tag(SSV, "Integer"):
                 if number != int(number):
-                    raise ValueError(f"{where}: Parameter {pname!r}: {number!r} is not an integer")
+                    raise ConfigError(f"{where}: Parameter {pname!r}: {number!r} is not an integer")
                 number = int(number)
             parameters[pname] = number
         components.append(Component(name, source, parameters))
     names = [c.name for c in components]
     if len(set(names)) != len(names):
-        raise ValueError(f"{path}: component names repeat: {sorted(n for n in set(names) if names.count(n) > 1)}")
+        raise ConfigError(f"{path}: component names repeat: {sorted(n for n in set(names) if names.count(n) > 1)}")
     connections = []
     for element in system.iterfind(f"{_tag(SSD, 'Connections')}/{_tag(SSD, 'Connection')}"):
         where = f"{path}: a Connection"

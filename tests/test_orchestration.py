@@ -17,7 +17,8 @@ from controller_fmu.siso_laws import Law
 from orchestration.cli import main
 from orchestration.system import Connection
 from orchestration.paper.exo_example import simulate_exo, write_example3_scenarios
-from orchestration.master import RunError, RunOptions, simulate
+from orchestration.errors import RunError
+from orchestration.master import RunOptions, simulate
 from orchestration.scenario import read_scenario
 from orchestration.system import Component, SystemStructure, read_ssd, rerooted, write_ssd
 from plant_fmu.arx import ArxPlant

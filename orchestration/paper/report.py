@@ -20,7 +20,8 @@ from controller_fmu.siso_laws import Law
 from plant_fmu.arx import ArxPlant
 from plant_fmu.sea_parameters import TRUE_PLANT
 
-from ..master import RunError, RunOptions, simulate
+from ..errors import RunError
+from ..master import RunOptions, simulate
 from ..metrics import METRIC_NAMES, tracking_metrics, widened_funnel_violations
 from ..results import write_results
 from ..scenario import read_scenario

@@ -1,0 +1,148 @@
+"""The engine's public Python API: one-call runs, a callback that stops a run, inputs from arrays,
+the sample-time rule, configuration errors apart from bugs, and the dependency rule."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import orchestration as o
+from orchestration.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "orchestration" / "scenarios"
+EXAMPLE1 = SCENARIOS / "example1_osac_ppc_q300.toml"
+#: The engine's modules: the command line and everything a run needs.
+ENGINE = ("orchestration", "orchestration.cli", "orchestration.errors", "orchestration.master",
+          "orchestration.metrics", "orchestration.results", "orchestration.runner", "orchestration.scenario",
+          "orchestration.system")
+
+
+def test_importing_the_engine_loads_neither_casadi_nor_matplotlib():
+    """The dependency rule: the engine needs numpy and fmpy only; the study and the FMU builds need CasADi."""
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in ENGINE)
+            + "print(sorted(m for m in ('casadi', 'matplotlib', 'scipy', 'orchestration.paper') if m in sys.modules))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert loaded.strip() == "[]"
+
+
+def test_run_scenario_in_one_call_from_a_fresh_interpreter(native_fmus, tmp_path):
+    """``import orchestration as o; o.run_scenario(...)`` writes the results folder with the run's samples."""
+    out = tmp_path / "run"
+    code = (f"import orchestration as o; run = o.run_scenario({str(EXAMPLE1)!r}, {str(out)!r}, {str(native_fmus)!r}); "
+            "print(len(run.records), run.folder)")
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    scenario = o.read_scenario(EXAMPLE1)
+    assert int(printed[0]) == scenario.options.steps() + 1
+    assert Path(printed[1]) == out
+    rows = np.loadtxt(out / "results.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (scenario.options.steps() + 1, 1 + len(scenario.options.record))
+
+
+def test_run_scenario_returns_what_simulate_returns(native_fmus, tmp_path):
+    """The one call is the same run as read_scenario + simulate, to the bit."""
+    run = o.run_scenario(EXAMPLE1, fmu_dir=native_fmus, write=False)
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+    direct = o.simulate(scenario.system, scenario.options)
+    assert run.folder is None
+    assert run.records.tobytes() == direct.tobytes()
+
+
+def test_on_step_can_stop_a_run_and_the_fmus_are_released(native_fmus):
+    """Returning False after step 10 keeps rows t_0..t_10; the same system then runs again in full."""
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+    seen = []
+
+    def stop_after_ten(done, total):
+        seen.append((done, total))
+        return done < 10
+
+    records = o.simulate(scenario.system, scenario.options, on_step=stop_after_ten)
+    assert len(records) == 11
+    assert seen[-1] == (10, scenario.options.steps())
+    full = o.simulate(scenario.system, scenario.options)
+    assert records.tobytes() == full[:11].tobytes()
+
+
+def _arx_system(native_fmus, T):
+    plant = o.Component("plant", (native_fmus / "ARXPlant.fmu").resolve(),
+                        {"na": 2, "nb": 1, "a[1]": -1.5, "a[2]": 0.7, "b[1]": 0.4, "T": T})
+    return o.SystemStructure("arx", (plant,), ())
+
+
+def test_inputs_from_arrays_drive_an_unconnected_input(native_fmus):
+    """ARXPlant driven by an array u(t), held between rows, against the ARX recursion in numpy (Eq. 1)."""
+    T, n = 1e-3, 200
+    system = _arx_system(native_fmus, T)
+    # Rows every 5 samples, and one row off the sample grid: the value holds until the next row.
+    times = np.concatenate([np.arange(0, n * T, 5 * T), [0.1234]])
+    order = np.argsort(times, kind="stable")
+    inputs = np.zeros(len(times), dtype=[("time", "f8"), ("plant.u", "f8")])
+    inputs["time"] = times[order]
+    inputs["plant.u"] = np.sin(7.0 * times[order]) + 0.5
+    options = o.RunOptions(stop_time=n * T, step=T, record=("plant.y",))
+    records = o.simulate(system, options, inputs=inputs)
+    t = np.arange(n + 1) * T
+    held = np.array([inputs["plant.u"][np.nonzero(inputs["time"] <= tk + 1e-12)[0][-1]] for tk in t])
+    y = np.zeros(n + 1)
+    for k in range(1, n + 1):  # y(k) = 1.5 y(k-1) - 0.7 y(k-2) + 0.4 u(k-1), at rest before t = 0
+        y[k] = 1.5 * y[k - 1] - 0.7 * (y[k - 2] if k >= 2 else 0.0) + 0.4 * held[k - 1]
+    # 1e-12: the same recursion in C and numpy, 200 samples of a stable model (round-off only).
+    assert_allclose(records["plant.y"], y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("column, fields, message", [
+    ("plant.v", None, "expected a Real input of plant"),
+    ("plant.T", None, "expected a Real input of plant"),
+    ("other.u", None, "no component 'other'"),
+    ("plant.u", {"time": [0.001, 0.002]}, "expected a row at or before the start"),
+    ("plant.u", {"time": [0.002, 0.001]}, "non-decreasing"),
+    ("plant.u", {"plant.u": [np.nan, 0.0]}, "expected finite values"),
+])
+def test_bad_inputs_are_configuration_errors(native_fmus, column, fields, message):
+    system = _arx_system(native_fmus, 1e-3)
+    inputs = np.zeros(2, dtype=[("time", "f8"), (column, "f8")])
+    inputs["time"] = [0.0, 0.001]
+    for name, values in (fields or {}).items():
+        inputs[name] = values
+    with pytest.raises(o.ConfigError, match=message):
+        o.simulate(system, o.RunOptions(stop_time=0.01, record=("plant.y",)), inputs=inputs)
+
+
+def test_components_that_disagree_on_the_sample_time_are_refused(native_fmus):
+    """A controller sampled at 0.5 ms on an ARX model discretized at 1 ms: refused, naming both T."""
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+    options = o.RunOptions(stop_time=0.01, step=5e-4, record=("plant.y",),
+                           parameters={**scenario.options.parameters, "plant.T": 1e-3})
+    with pytest.raises(o.ConfigError, match=r"disagree on the sample time \(.*plant\.T = 0\.001 s.*controller\.T = "
+                                            r"0\.0005 s"):
+        o.check_system(scenario.system, options)
+
+
+def test_the_command_line_shows_a_bug_with_its_traceback(monkeypatch):
+    """A configuration error is one line; anything else (here a ZeroDivisionError) propagates."""
+    from orchestration import cli
+
+    def broken(args):
+        return 1 / 0
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    parser._subparsers._group_actions[0].choices["validate"].set_defaults(handler=broken)
+    with pytest.raises(ZeroDivisionError):
+        main(["validate", "x.fmu"])
+
+
+def test_write_results_without_a_wall_time(native_fmus, tmp_path):
+    import json
+
+    scenario = o.read_scenario(EXAMPLE1, tmp_path / "r", native_fmus)
+    records = o.simulate(scenario.system, o.RunOptions(stop_time=0.005, step=5e-4, record=scenario.options.record,
+                                                       parameters=scenario.options.parameters))
+    folder = o.write_results(scenario, records)
+    assert json.loads((folder / "metadata.json").read_text())["wall_time_s"] is None
