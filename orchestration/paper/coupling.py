@@ -77,34 +77,9 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
     macro_step : float
         Communication step h (s); a whole number of each component's internal step.
     """
-    drivers: dict[tuple[str, int], tuple[str, int]] = {}
-    for c in connections:
-        for name in (c.source, c.target):
-            if name not in components:
-                raise ValueError(f"connection {c}: unknown component {name!r}")
-        key = (c.target, _slot(components[c.target], "input", c.input))
-        if key in drivers:
-            raise ValueError(f"connection {c}: {c.target}.{c.input} is already driven")
-        drivers[key] = (c.source, _slot(components[c.source], "output", c.output))
-    states, slices, offset = {}, {}, 0
-    for name, spec in components.items():
-        nx = spec.sizes()[0]
-        states[name] = ca.SX.sym(f"x_{name}", nx)
-        slices[name] = slice(offset, offset + nx)
-        offset += nx
-    external, e_symbols = [], []
-    inputs: dict[str, list] = {}
-    for name, spec in components.items():
-        row = []
-        for v in sorted((v for v in spec.variables if v.causality == "input"), key=lambda v: v.index):
-            if (name, v.index) not in drivers:
-                symbol = ca.SX.sym(f"e_{name}_{v.name}")
-                external.append((name, v.name))
-                e_symbols.append(symbol)
-                row.append(symbol)
-            else:
-                row.append(None)  # filled from its driver below
-        inputs[name] = row
+    drivers = _drivers(components, connections)
+    states, slices = _state_symbols(components)
+    inputs, external, e_symbols = _input_rows(components, drivers)
     outputs: dict[str, ca.SX] = {}
 
     def input_vector(name: str) -> ca.SX:
@@ -127,20 +102,8 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
         outputs[name] = spec.outputs(states[name], u, parameters[name])
     next_states = []
     for name, spec in components.items():
-        # The internal step the FMU would take: its step-size parameter if it has one.
-        index = spec.step_size_index()
-        if index >= 0 and isinstance(parameters[name], ca.SX):
-            if not spec.exact_step:
-                raise ValueError(f"{name}: symbolic parameters with a step-size parameter need exact_step")
-            dt = macro_step  # one internal step; its size is the parameter's value at evaluation
-        else:
-            dt = float(parameters[name][index]) if index >= 0 else spec.step_size
-        steps = round(macro_step / dt)
-        if steps < 1 or abs(steps * dt - macro_step) > 1e-12 * macro_step or (spec.exact_step and steps != 1):
-            rule = "equal to" if spec.exact_step else "a whole number of"
-            raise ValueError(f"{name}: macro step {macro_step} s is not {rule} its internal step {dt} s")
         x, u = states[name], input_vector(name)
-        for _ in range(steps):
+        for _ in range(_internal_steps(name, spec, parameters[name], macro_step)):
             x = spec.next_state(x, u, parameters[name])
         next_states.append(x)
     x_all = ca.vertcat(*states.values())
@@ -149,6 +112,65 @@ def couple(components: dict[str, FmuSpec], connections: list[Connection], parame
     step = ca.Function("coupled_step", [x_all, e_all] + [parameters[name] for name in symbolic],
                        [ca.vertcat(*next_states)], ["x", "e"] + [f"p_{name}" for name in symbolic], ["x_next"])
     return CoupledSystem(step, slices, tuple(external), symbolic)
+
+
+def _drivers(components: dict[str, FmuSpec], connections: list[Connection]) -> dict[tuple[str, int], tuple[str, int]]:
+    """(target, input slot) -> (source, output slot) of every connection."""
+    drivers: dict[tuple[str, int], tuple[str, int]] = {}
+    for c in connections:
+        for name in (c.source, c.target):
+            if name not in components:
+                raise ValueError(f"connection {c}: unknown component {name!r}")
+        key = (c.target, _slot(components[c.target], "input", c.input))
+        if key in drivers:
+            raise ValueError(f"connection {c}: {c.target}.{c.input} is already driven")
+        drivers[key] = (c.source, _slot(components[c.source], "output", c.output))
+    return drivers
+
+
+def _state_symbols(components: dict[str, FmuSpec]) -> tuple[dict[str, ca.SX], dict[str, slice]]:
+    """Each component's state symbol and where it sits in the stacked ``x``."""
+    states, slices, offset = {}, {}, 0
+    for name, spec in components.items():
+        nx = spec.sizes()[0]
+        states[name] = ca.SX.sym(f"x_{name}", nx)
+        slices[name] = slice(offset, offset + nx)
+        offset += nx
+    return states, slices
+
+
+def _input_rows(components: dict[str, FmuSpec], drivers: dict) -> tuple[dict[str, list], list, list]:
+    """Per component its inputs in slot order: a symbol of ``e`` where no connection drives it, None
+    where one does (filled from the driver's outputs); and the external inputs with their symbols."""
+    external, e_symbols = [], []
+    inputs: dict[str, list] = {}
+    for name, spec in components.items():
+        row = []
+        for v in sorted((v for v in spec.variables if v.causality == "input"), key=lambda v: v.index):
+            if (name, v.index) not in drivers:
+                symbol = ca.SX.sym(f"e_{name}_{v.name}")
+                external.append((name, v.name))
+                e_symbols.append(symbol)
+                row.append(symbol)
+            else:
+                row.append(None)
+        inputs[name] = row
+    return inputs, external, e_symbols
+
+
+def _internal_steps(name: str, spec: FmuSpec, parameters, macro_step: float) -> int:
+    """How many internal steps the FMU takes per macro step: its step-size parameter if it has one."""
+    index = spec.step_size_index()
+    if index >= 0 and isinstance(parameters, ca.SX):
+        if not spec.exact_step:
+            raise ValueError(f"{name}: symbolic parameters with a step-size parameter need exact_step")
+        return 1  # one internal step; its size is the parameter's value at evaluation
+    dt = float(parameters[index]) if index >= 0 else spec.step_size
+    steps = round(macro_step / dt)
+    if steps < 1 or abs(steps * dt - macro_step) > 1e-12 * macro_step or (spec.exact_step and steps != 1):
+        rule = "equal to" if spec.exact_step else "a whole number of"
+        raise ValueError(f"{name}: macro step {macro_step} s is not {rule} its internal step {dt} s")
+    return steps
 
 
 def jacobian_function(system: CoupledSystem) -> ca.Function:
