@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run build paper test bench clean
+.PHONY: run build paper test bench docs clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "Python >= 3.10 is required, found " + sys.version.split()[0])'
@@ -26,6 +26,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/ppc-cosim bench
+
+# The measured tables of docs/, from fresh runs (the bench's figures depend on the machine and its load).
+docs: build
+	$(BIN)/ppc-cosim paper --out build/docs-paper --docs docs
+	$(BIN)/ppc-cosim bench --docs docs
 
 clean:
 	rm -rf $(VENV) build results fmus/*.fmu fmus/pythonfmu

@@ -17,7 +17,7 @@ def _paper(args: argparse.Namespace) -> int:
     from .paper.report import run_paper
 
     out_dir = Path(args.out)
-    results = run_paper(out_dir, Path(args.fmus))
+    results = run_paper(out_dir, Path(args.fmus), None if args.docs is None else Path(args.docs))
     for table in ("metrics.md", "claims_examples12.md", "stability.md", "mpc.md", "example3.md"):
         print((out_dir / table).read_text())
     print(f"{len(results)} runs of Examples 1-2 and the Example 3 scenarios; figures and tables written to {out_dir}/")
@@ -88,8 +88,13 @@ def _validate(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from .paper.bench import run_bench
+    from .paper.docs import BENCH_BLOCK, update_docs
 
-    print(run_bench(args.steps))
+    table = run_bench(args.steps)
+    print(table)
+    if args.docs is not None:
+        command = f"`ppc-cosim bench --steps {args.steps} --docs docs`"
+        update_docs(Path(args.docs), {BENCH_BLOCK: f"```text\n{table}\n```"}, command)
     return 0
 
 
@@ -107,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper = commands.add_parser("paper", help="reproduce Examples 1-3: figures and metrics tables")
     paper.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     paper.add_argument("--fmus", default="fmus", help="folder of the built FMUs (default: fmus)")
+    paper.add_argument("--docs", metavar="DIR", help="also fill the measured tables of the pages in DIR (docs)")
     paper.set_defaults(handler=_paper)
     build = commands.add_parser("build", help="build every FMU into fmus/ (native) and fmus/pythonfmu/ (twins)")
     build.add_argument("--out", default="fmus", help="output folder (default: fmus)")
@@ -127,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.set_defaults(handler=_export_c)
     bench = commands.add_parser("bench", help="microseconds per step of each law and each FMU")
     bench.add_argument("--steps", type=int, default=5000, help="steps timed per law (default: 5000)")
+    bench.add_argument("--docs", metavar="DIR", help="also fill the benchmark table of the pages in DIR (docs)")
     bench.set_defaults(handler=_bench)
     return parser
 

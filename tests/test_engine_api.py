@@ -31,6 +31,19 @@ def test_importing_the_engine_loads_neither_casadi_nor_matplotlib():
     assert loaded.strip() == "[]"
 
 
+def test_the_package_loads_its_names_on_first_use():
+    """``import orchestration`` (and so ``ppc-cosim --help``) loads neither numpy nor fmpy; every public
+    name then resolves to the engine's object."""
+    code = ("import sys, orchestration as o\nprint(sorted(m for m in ('numpy', 'fmpy') if m in sys.modules))\n"
+            "print(all(getattr(o, name) is not None for name in o.__all__))")
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert printed.split("\n")[:2] == ["[]", "True"]
+    from orchestration.master import simulate
+    assert o.simulate is simulate
+    with pytest.raises(AttributeError, match="no attribute 'simulat'"):
+        o.simulat
+
+
 def test_run_scenario_in_one_call_from_a_fresh_interpreter(native_fmus, tmp_path):
     """``import orchestration as o; o.run_scenario(...)`` writes the results folder with the run's samples."""
     out = tmp_path / "run"
@@ -146,3 +159,21 @@ def test_write_results_without_a_wall_time(native_fmus, tmp_path):
                                                        parameters=scenario.options.parameters))
     folder = o.write_results(scenario, records)
     assert json.loads((folder / "metadata.json").read_text())["wall_time_s"] is None
+
+
+def test_the_readme_python_example_runs(native_fmus, tmp_path):
+    """The README's Python quickstart, as printed, against the FMUs of this session (results in tmp_path)."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = readme[readme.index("## Python"):]
+    start = section.index("```python\n") + len("```python\n")
+    code = section[start:section.index("\n```", start)]
+    code = (code.replace('"orchestration/scenarios/', f'"{ROOT}/orchestration/scenarios/')
+            .replace('fmu_dir="fmus"', f'fmu_dir="{native_fmus}"').replace('Path("fmus/', f'Path("{native_fmus}/'))
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert printed.returncode == 0, printed.stderr
+    lines = printed.stdout.splitlines()
+    assert lines[0].split()[0] == str(o.read_scenario(EXAMPLE1).options.steps() + 1)
+    assert (tmp_path / "results" / "example1_osac_ppc_q300" / "results.csv").is_file()
+    last_time, last_error = (float(v) for v in lines[1].split())
+    assert last_time == pytest.approx(0.05)  # stopped after step 100 by the callback
+    assert abs(last_error) < 0.05  # the step at 20 ms is tracked by 50 ms (Example 1 settles within 30 ms)

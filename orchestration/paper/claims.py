@@ -128,22 +128,26 @@ def example3_claims(runs: dict, T: float) -> list[Claim]:
     return claims
 
 
-def report_page(sections: list[tuple[str, list[Claim]]], figures: list[tuple[str, str]],
-                extras: list[tuple[str, str]] = ()) -> str:
-    """The reproduction report (``results/paper/README.md``): each section's claims with their
-    verdicts, a count of the verdicts, the extra sections (title, Markdown), the figures (file,
-    caption) and the tables beside them."""
+def claims_summary(sections: list[tuple[str, list[Claim]]], extras: list[tuple[str, str]] = ()) -> str:
+    """A count of the verdicts, each section's claims with their verdicts, then the extra sections
+    (title, Markdown): the body of the reproduction report and of ``docs/reproduction.md``."""
     counts = {verdict: sum(c.verdict == verdict for _, claims in sections for c in claims) for verdict in VERDICTS}
-    lines = ["# The paper's claims beside our measurements", "",
-             "Zhang et al., *Sliding-mode control based on prescribed performance function and its application to "
-             "a SEA-based lower limb exoskeleton*, Front. Robot. AI 12:1534040 (2025), reproduced by "
-             "`ppc-cosim paper` (the settings as printed; what the paper does not print is listed in the "
-             "README's fidelity table). Every number below is measured from the runs in this folder.", "",
-             "Verdicts: " + ", ".join(f"{counts[v]} {v}" for v in VERDICTS) + ".", ""]
+    lines = ["Verdicts: " + ", ".join(f"{counts[v]} {v}" for v in VERDICTS) + ".", ""]
     for title, claims in sections:
         lines += [f"## {title}", "", claims_table(claims)]
     for title, text in extras:
         lines += [f"## {title}", "", text]
+    return "\n".join(lines)
+
+
+def report_page(summary: str, figures: list[tuple[str, str]]) -> str:
+    """The reproduction report (``results/paper/README.md``): the :func:`claims_summary`, the figures
+    (file, caption) and the tables beside them."""
+    lines = ["# The paper's claims beside our measurements", "",
+             "Zhang et al., *Sliding-mode control based on prescribed performance function and its application to "
+             "a SEA-based lower limb exoskeleton*, Front. Robot. AI 12:1534040 (2025), reproduced by "
+             "`ppc-cosim paper` (the settings as printed; what the paper does not print is listed in "
+             "`docs/fidelity.md`). Every number below is measured from the runs in this folder.", "", summary]
     lines += ["## Figures", "", "Numbered as the paper's (its Figures 9-10 are photographs of the hardware).", ""]
     lines += [f"- [{caption}]({name})" for name, caption in figures]
     lines += ["", "## Tables", "",
@@ -154,5 +158,6 @@ def report_page(sections: list[tuple[str, list[Claim]]], figures: list[tuple[str
               "- [example3_variants.md](example3_variants.md): Example 3 with the readings not taken",
               "- [mpc.md](mpc.md): the MPC linear part (Remark 1) against the one-step-ahead laws",
               "- [claims_examples12.md](claims_examples12.md), [eq29_readings.md](eq29_readings.md): the "
-              "claims of Examples 1-2 and the four sign readings of Eq. 29", ""]
+              "claims of Examples 1-2 and the four sign readings of Eq. 29",
+              "- [plant.md](plant.md): the true plant's parameters (SEAExoskeleton's start values)", ""]
     return "\n".join(lines)

@@ -17,7 +17,9 @@ from controller_fmu.nominal_model import NominalModel
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC
 from controller_fmu.siso_laws import Law
+from fmu_builder import FmuSpec
 from plant_fmu.arx import ArxPlant
+from plant_fmu.sea_fmu import sea_fmu_spec
 from plant_fmu.sea_parameters import TRUE_PLANT
 
 from ..errors import RunError
@@ -25,8 +27,9 @@ from ..master import RunOptions, simulate
 from ..metrics import METRIC_NAMES, tracking_metrics, widened_funnel_violations
 from ..results import write_results
 from ..scenario import read_scenario
-from .claims import claims_table, example3_claims, report_page
+from .claims import claims_summary, claims_table, example3_claims, report_page
 from .closed_loop import SisoRun, perturbation_estimation_error, simulate_siso
+from .docs import PAPER_BLOCKS, update_docs
 from .example12_claims import example12_claims
 from .examples import (DURATION, EXAMPLE2_NOMINAL, EXAMPLE2_Q, GROUPS, MPC_RUNS, PLANT, T, PaperRun,
                        eq29_readings_table, law_parameters, mpc_run, paper_runs, step_reference, step_run_system)
@@ -130,14 +133,15 @@ def write_paper_figures(results: list[PaperResult], out_dir: Path) -> None:
                           funnel_run=with_funnel[0] if with_funnel else None, zoom=zoom)
 
 
-def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[PaperResult]:
+def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus"), docs_dir: Path | None = None) -> list[PaperResult]:
     """Simulate every run of Examples 1-3 and write figures and tables into ``out_dir``.
 
     Examples 1-2 run as monolithic loops (the reference), and their step runs also
     through the FMUs of ``fmu_dir`` (the table's ``fmu_max_du``); their figures are numbered as
     the paper's (:data:`PAPER_FIGURES`), their claims measured in ``claims_examples12.md`` and
     the sign readings of Eq. 29 in ``eq29_readings.md``. Example 3 runs through the FMUs, from
-    the shipped scenarios.
+    the shipped scenarios. With ``docs_dir``, the generated blocks of its pages are filled from
+    the tables (:mod:`.docs`).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [simulate_paper_run(run, fmu_dir) for run in paper_runs()]
@@ -152,20 +156,34 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[PaperResult]:
     (out_dir / "eq29_readings.md").write_text(eq29_readings_table(), encoding="utf-8")
     (out_dir / "stability.md").write_text(exo_stability_table(), encoding="utf-8")
     (out_dir / "mpc.md").write_text(mpc_comparison_table(fmu_dir), encoding="utf-8")
+    (out_dir / "plant.md").write_text(parameter_table(sea_fmu_spec()), encoding="utf-8")
     exo_claims = example3_claims(dict(run_example3(out_dir, fmu_dir)), ExoControllerParameters().T)
     variants = example3_variants_table()
     (out_dir / "example3_variants.md").write_text(
         "Example 3's variants (monolithic loops, 10 s, Table 2 otherwise): the readings the paper does not "
         "print, to show what the printed choices cost.\n\n" + variants, encoding="utf-8")
-    figures = [(name, title) for name, (_, _, title, _) in PAPER_FIGURES.items()]
-    figures += [(f"figure_{number}.png", f"Figure {number}: Example 3, {kind}") for number, kind, _ in EXO_FIGURES]
-    (out_dir / "README.md").write_text(report_page([
+    summary = claims_summary([
         (f"Examples 1-2 (monolithic loops, T = {T * 1e3:g} ms; measures in "
          "`orchestration/paper/example12_claims.py`)", siso_claims),
         ("Example 3 (through the FMUs, Table 2, 10 s of gait; measures in `orchestration/paper/claims.py`)",
-         exo_claims)], figures, [("Example 3: the readings not taken, for comparison", variants)]),
-        encoding="utf-8")
+         exo_claims)], [("Example 3: the readings not taken, for comparison", variants)])
+    (out_dir / "claims.md").write_text(summary, encoding="utf-8")
+    figures = [(name, title) for name, (_, _, title, _) in PAPER_FIGURES.items()]
+    figures += [(f"figure_{number}.png", f"Figure {number}: Example 3, {kind}") for number, kind, _ in EXO_FIGURES]
+    (out_dir / "README.md").write_text(report_page(summary, figures), encoding="utf-8")
+    if docs_dir is not None:
+        update_docs(docs_dir, {name: (out_dir / name).read_text(encoding="utf-8") for name in PAPER_BLOCKS},
+                    "`ppc-cosim paper --docs docs`")
     return results
+
+
+def parameter_table(spec: FmuSpec) -> str:
+    """Markdown: every parameter of an FMU with its start value, unit and description."""
+    lines = [f"The parameters of `{spec.model_name}.fmu` and their start values (the FMU's own table).", "",
+             "| parameter | start | unit | description |", "|---|---|---|---|"]
+    lines += [f"| `{v.name}` | {v.start:.6g} | {v.unit or '-'} | {v.description} |"
+              for v in spec.variables if v.causality == "parameter"]
+    return "\n".join(lines) + "\n"
 
 
 def mpc_comparison_table(fmu_dir: Path | None = None) -> str:

@@ -1,0 +1,64 @@
+"""The measured parts of the pages in ``docs/``, rewritten by the commands that measure them.
+
+A page is hand-written Markdown in which every measured table sits between two markers::
+
+    <!-- generated: metrics.md -->
+    ... written by the command, never by hand ...
+    <!-- end generated -->
+
+``ppc-cosim paper --docs docs`` fills each block named after one of the tables it writes into
+its results folder (``metrics.md``, ``stability.md``, ...), and ``ppc-cosim bench --docs docs``
+the block ``bench``. So no measured number in the docs is typed by hand, and a page's prose
+never states a number that its tables do not show.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[A-Za-z0-9_.]+) -->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
+
+#: The blocks ``ppc-cosim paper`` fills: tables of its results folder, by file name.
+PAPER_BLOCKS = ("claims.md", "metrics.md", "eq29_readings.md", "example3.md", "example3_variants.md",
+                "stability.md", "mpc.md", "plant.md")
+#: The block ``ppc-cosim bench`` fills.
+BENCH_BLOCK = "bench"
+
+
+def block_names(text: str) -> list[str]:
+    """The names of the generated blocks of a page, in order."""
+    return [match["name"] for match in BLOCK.finditer(text)]
+
+
+def fill_blocks(text: str, tables: dict[str, str], origin: str) -> str:
+    """``text`` with each block named in ``tables`` replaced by that table (other blocks kept)."""
+    def replace(match: re.Match) -> str:
+        name = match["name"]
+        if name not in tables:
+            return match.group(0)
+        body = tables[name].rstrip("\n")
+        return f"{match.group(1)}<!-- written by {origin}; do not edit -->\n\n{body}\n\n{match.group(4)}"
+    return BLOCK.sub(replace, text)
+
+
+def update_docs(docs_dir: Path, tables: dict[str, str], origin: str) -> list[Path]:
+    """Fill the blocks of every page in ``docs_dir`` from ``tables``; returns the pages changed.
+
+    Raises
+    ------
+    ValueError
+        If a page names a block that neither command writes (a typo would leave it stale).
+    """
+    known = set(PAPER_BLOCKS) | {BENCH_BLOCK}
+    changed = []
+    for page in sorted(Path(docs_dir).glob("*.md")):
+        text = page.read_text(encoding="utf-8")
+        unknown = sorted(set(block_names(text)) - known)
+        if unknown:
+            raise ValueError(f"{page}: generated block {unknown[0]!r}: expected one of {sorted(known)}")
+        new = fill_blocks(text, tables, origin)
+        if new != text:
+            page.write_text(new, encoding="utf-8")
+            changed.append(page)
+    return changed

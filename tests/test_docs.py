@@ -1,0 +1,42 @@
+"""The pages of docs/: every measured table sits in a generated block that a command fills."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestration.paper.docs import BENCH_BLOCK, BLOCK, PAPER_BLOCKS, block_names, fill_blocks, update_docs
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_every_block_is_known_filled_and_every_table_is_shown():
+    pages = {page.name: page.read_text(encoding="utf-8") for page in DOCS.glob("*.md")}
+    names = [name for text in pages.values() for name in block_names(text)]
+    assert sorted(names) == sorted(PAPER_BLOCKS + (BENCH_BLOCK,))  # each table once, nothing unknown
+    for page, text in pages.items():
+        for match in BLOCK.finditer(text):
+            assert "do not edit" in match["body"] and match["body"].count("\n") > 3, f"{page}: {match['name']} is empty"
+
+
+def test_filling_replaces_only_the_named_blocks():
+    page = ("intro\n<!-- generated: a.md -->\nold a\n<!-- end generated -->\nmiddle\n"
+            "<!-- generated: bench -->\nold bench\n<!-- end generated -->\nend\n")
+    filled = fill_blocks(page, {"a.md": "| new | a |\n"}, "`cmd`")
+    assert "old a" not in filled and "| new | a |" in filled and "old bench" in filled
+    assert filled.startswith("intro\n") and filled.endswith("end\n") and "written by `cmd`" in filled
+    assert fill_blocks(filled, {"a.md": "| new | a |\n"}, "`cmd`") == filled  # idempotent
+
+
+def test_an_unknown_block_is_refused_naming_the_page(tmp_path):
+    (tmp_path / "page.md").write_text("<!-- generated: metrcs.md -->\n<!-- end generated -->\n")
+    with pytest.raises(ValueError, match=r"page\.md: generated block 'metrcs\.md'"):
+        update_docs(tmp_path, {}, "`cmd`")
+
+
+def test_the_readme_links_every_page():
+    readme = README.read_text(encoding="utf-8")
+    for page in DOCS.glob("*.md"):
+        assert f"(docs/{page.name})" in readme, page.name
