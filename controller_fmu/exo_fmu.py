@@ -25,14 +25,14 @@ import functools
 
 import casadi as ca
 
-from fmu_builder import FmuSpec, FmuVariable
+from fmu_builder import FmuSpec, FmuVariable, ParameterCheck
 from plant_fmu.sea_parameters import JOINT_NAMES
 
 from . import exo_mpc
 from .exo_laws import (
-    CHECKS,
     DIAGNOSTICS,
     INPUTS,
+    PARAMETER_SLOTS,
     SLOT_INDEX,
     STATE_SIZE,
     ExoControllerParameters,
@@ -41,9 +41,8 @@ from .exo_laws import (
     fmu_parameters,
     initial_state_function,
     parameter_check,
-    PARAMETER_SLOTS,
 )
-from .mpc_laws import solution_size
+from .mpc_mode import MpcMode, horizon_variables
 
 N = len(JOINT_NAMES)
 
@@ -60,52 +59,26 @@ OUTPUTS = (("tau", "commanded joint torque tau(k) (direct feedthrough)", "N.m", 
 HOLD_OUTPUT = ("measurement_hold", "1 if an input was NaN or infinite: tau(k-1) was held")
 
 
-@functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
-def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
-                 mpc: exo_mpc.ExoMpcParameters | None = exo_mpc.EXO_MPC) -> FmuSpec:
-    """The FMU specification of ``PPCExoController``, with ``params`` (and ``mpc``'s tuning) as the
-    start values and mode 3 built with ``mpc``'s horizon, control horizon and iteration cap.
+#: ``mpc`` of :func:`exo_fmu_spec` unless told otherwise: :func:`controller_fmu.exo_mpc.default_mpc`, built
+#: on first use.
+DEFAULT_MPC = "default"
+
+
+def exo_fmu_spec(params: ExoControllerParameters | None = None,
+                 mpc: exo_mpc.ExoMpcParameters | str | None = DEFAULT_MPC) -> FmuSpec:
+    """The FMU specification of ``PPCExoController``, with ``params`` (default
+    :class:`~controller_fmu.exo_laws.ExoControllerParameters`; and ``mpc``'s tuning) as the start values
+    and mode 3 built with ``mpc``'s horizon, control horizon and iteration cap.
 
     ``mpc = None`` leaves mode 3 out: modes 0-2 alone, in CasADi SX, which the loop analysis of
     :mod:`orchestration.paper.stability` differentiates (a QP solution has no derivatives in CasADi).
     """
-    if mpc is None and params.mode == ExoMode.MPC_FF_PPC:
-        raise ValueError("mode = 3 (MPC_FF_PPC) as start value: the spec without the MPC (mpc=None) has no mode 3")
-    sym = ca.SX if mpc is None else ca.MX
-    n_exo = len(PARAMETER_SLOTS)
-    mpc_names = () if mpc is None else exo_mpc.parameter_names()
-    n_p = n_exo + (0 if mpc is None else len(mpc_names) + 2)
-    x = sym.sym("x", STATE_SIZE if mpc is None else exo_mpc.mpc_state_size(mpc.moves))
-    w = sym.sym("w", len(INPUTS) * N)
-    p = sym.sym("p", n_p)
-    p_exo, p_mpc = p[:n_exo], p[n_exo:n_exo + len(mpc_names)]
-    tau, x_next_exo, diag = exo_law_function()(x[:STATE_SIZE], w, p_exo)
-    # Modes 0-2 leave mode 3's part of the state as it is and report no QP.
-    x_next = ca.vertcat(x_next_exo, x[STATE_SIZE:])
-    fallback = sym.zeros(N)
-    arguments = [x, w, p]
-    solve = ()
-    if mpc is not None:
-        is_mpc = p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC)
-        n_s = solution_size(mpc.moves)
-        # The solve stages: one QP per joint (a failure voids its own joint only), solved only in mode 3.
-        solve = tuple(ca.Function(f"exo_solve_{joint}", [x, w, p], [ca.if_else(
-            is_mpc, exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i)(x, w, p_exo, p_mpc),
-            ca.MX.zeros(n_s), True)]) for i, joint in enumerate(JOINT_NAMES))
-        s_in = ca.MX.sym("s", N * n_s)
-        tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, s_in)
-        start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)
-        # Short-circuited too: modes 0-2 do not pay for mode 3's judgement of its QPs. Outside mode 3 there
-        # is no QP, so none is rejected.
-        mode_3 = ca.vertcat(tau_3, x_next_3, diag_3[start:start + N])
-        chosen = ca.if_else(is_mpc, mode_3, ca.vertcat(tau, x_next, ca.DM.zeros(N)), True)
-        tau, x_next, fallback = chosen[:N], chosen[N:N + x.numel()], chosen[N + x.numel():]
-        arguments.append(s_in)
-    blocks = [tau] + [diag[DIAGNOSTICS.index(source) * N:(DIAGNOSTICS.index(source) + 1) * N]
-                      for _, _, _, source in OUTPUTS[1:]]
-    y = ca.vertcat(*blocks, diag[DIAGNOSTICS.index("measurement_hold") * N],
-                   *([] if mpc is None else [fallback]))
+    return _exo_fmu_spec(ExoControllerParameters() if params is None else params,
+                         exo_mpc.default_mpc() if mpc == DEFAULT_MPC else mpc)
 
+
+def _parameter_variables(params: ExoControllerParameters, mpc: exo_mpc.ExoMpcParameters | None) -> list[FmuVariable]:
+    """The parameters, ``params`` (and ``mpc``'s tuning) as start values; without the MPC, no mode 3."""
     start_values = fmu_parameters(params)
     variables = []
     for index, slot in enumerate(PARAMETER_SLOTS):
@@ -115,15 +88,17 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
                                      type=slot.type, minimum=slot.minimum, maximum=maximum))
     if mpc is not None:
         values = exo_mpc.parameter_vector(mpc)
-        for k, name in enumerate(mpc_names):
+        for k, name in enumerate(exo_mpc.parameter_names()):
             description, unit, minimum = exo_mpc.parameter_description(name)
-            variables.append(FmuVariable(name, "parameter", n_exo + k, description, unit=unit, start=float(values[k]),
-                                         minimum=minimum))
-        for k, (name, value, meaning) in enumerate((("mpc_horizon", mpc.horizon, "prediction horizon N"),
-                                                    ("mpc_moves", mpc.moves, "control horizon M"))):
-            variables.append(FmuVariable(name, "parameter", n_exo + len(mpc_names) + k,
-                                         f"mode 3: {meaning} (samples), fixed when the FMU is built", start=value,
-                                         type="Integer", minimum=value, maximum=value))
+            variables.append(FmuVariable(name, "parameter", len(variables), description, unit=unit,
+                                         start=float(values[k]), minimum=minimum))
+        variables += horizon_variables("mode 3", mpc.horizon, mpc.moves, len(variables))
+    return variables
+
+
+def _io_variables(mpc: exo_mpc.ExoMpcParameters | None) -> list[FmuVariable]:
+    """The inputs and outputs; mode 3 adds ``qp_fallback[i]``."""
+    variables = []
     for block, (name, meaning, unit) in enumerate(INPUTS):
         variables += [FmuVariable(f"{name}[{i + 1}]", "input", block * N + i, f"{joint}: {meaning}", unit=unit)
                       for i, joint in enumerate(JOINT_NAMES)]
@@ -131,33 +106,67 @@ def exo_fmu_spec(params: ExoControllerParameters = ExoControllerParameters(),
         variables += [FmuVariable(f"{name}[{i + 1}]", "output", block * N + i, f"{joint}: {description}",
                                   unit=unit) for i, joint in enumerate(JOINT_NAMES)]
     variables.append(FmuVariable(HOLD_OUTPUT[0], "output", len(OUTPUTS) * N, HOLD_OUTPUT[1]))
-    warnings = ()
     if mpc is not None:
         variables += [FmuVariable(f"qp_fallback[{i + 1}]", "output", len(OUTPUTS) * N + 1 + i,
                                   f"{joint}: mode 3: 1 if the QP solution was rejected and the joint took mode 2's "
                                   "torque, clipped to the bounds (also logged as a warning)")
                       for i, joint in enumerate(JOINT_NAMES)]
+    return variables
+
+
+def _with_mode_3(mpc: exo_mpc.ExoMpcParameters, x, w, p, modes_0_2: tuple) -> tuple[MpcMode, tuple]:
+    """Mode 3 added to modes 0-2: its solve stages (one QP per joint, a failure voids its own joint only)
+    and (tau, x_next, qp_fallback) of the selected mode; outside mode 3 no QP is rejected."""
+    n_exo, n_mpc = len(PARAMETER_SLOTS), len(exo_mpc.parameter_names())
+    p_exo, p_mpc = p[:n_exo], p[n_exo:n_exo + n_mpc]
+    mode = MpcMode.build(p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC), [x, w, p], [
+        (f"exo_solve_{joint}", exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i)(
+            x, w, p_exo, p_mpc)) for i, joint in enumerate(JOINT_NAMES)])
+    tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, mode.s)
+    start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)
+    tau, x_next, _ = modes_0_2
+    return mode, tuple(mode.choose((tau_3, x_next_3, diag_3[start:start + N]), (tau, x_next, ca.DM.zeros(N))))
+
+
+def _initial(sym, n_p: int, n_x: int) -> ca.Function:
+    """``x0(p)``: that of modes 0-2, then no MPC history."""
+    p = sym.sym("p", n_p)
+    x0 = initial_state_function()(p[:len(PARAMETER_SLOTS)])
+    return ca.Function("exo_initial", [p], [ca.vertcat(x0, ca.DM.zeros(n_x - STATE_SIZE))])
+
+
+@functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
+def _exo_fmu_spec(params: ExoControllerParameters, mpc: exo_mpc.ExoMpcParameters | None) -> FmuSpec:
+    if mpc is None and params.mode == ExoMode.MPC_FF_PPC:
+        raise ValueError("mode = 3 (MPC_FF_PPC) as start value: the spec without the MPC (mpc=None) has no mode 3")
+    sym = ca.SX if mpc is None else ca.MX
+    parameters = _parameter_variables(params, mpc)
+    x = sym.sym("x", STATE_SIZE if mpc is None else exo_mpc.mpc_state_size(mpc.moves))
+    w = sym.sym("w", len(INPUTS) * N)
+    p = sym.sym("p", len(parameters))
+    tau, x_next_exo, diag = exo_law_function()(x[:STATE_SIZE], w, p[:len(PARAMETER_SLOTS)])
+    # Modes 0-2 leave mode 3's part of the state as it is and report no QP.
+    x_next, fallback = ca.vertcat(x_next_exo, x[STATE_SIZE:]), sym.zeros(N)
+    arguments, solve, warnings, checks = [x, w, p], (), (), [parameter_check()]
+    if mpc is not None:
+        mode, (tau, x_next, fallback) = _with_mode_3(mpc, x, w, p, (tau, x_next, fallback))
+        arguments, solve = arguments + [mode.s], mode.solve
         warnings = tuple((f"qp_fallback[{i + 1}]", f"{joint}: the QP solution of mode 3 was rejected: mode 2's "
                           "torque, clipped to the bounds, was applied") for i, joint in enumerate(JOINT_NAMES))
-    zeros = ca.DM.zeros(x.numel() - STATE_SIZE)
-    p_init = sym.sym("p", n_p)
-    initial = ca.Function("exo_initial", [p_init], [ca.vertcat(initial_state_function()(p_init[:n_exo]), zeros)])
-    check = sym.sym("p", n_p)
-    violated = parameter_check()(check[:n_exo])
-    messages = tuple(message for _, message in CHECKS)
-    if mpc is not None:
-        violated = ca.vertcat(violated, exo_mpc.parameter_check()(check[n_exo:n_exo + len(mpc_names)]))
-        messages += exo_mpc.CHECK_MESSAGES
+        checks.append(exo_mpc.parameter_check())
+    blocks = [tau] + [diag[DIAGNOSTICS.index(source) * N:(DIAGNOSTICS.index(source) + 1) * N]
+                      for _, _, _, source in OUTPUTS[1:]]
+    y = ca.vertcat(*blocks, diag[DIAGNOSTICS.index("measurement_hold") * N], *([] if mpc is None else [fallback]))
     return FmuSpec(
         model_name="PPCExoController",
         description="Exoskeleton controllers: incremental PID, + dynamics feed-forward, + prescribed performance "
                     "(Zhang et al. 2025, Eq. 33-36), and MPC + dynamics + PPC",
         update=ca.Function("exo_update", arguments, [x_next]),
         output=ca.Function("exo_output", arguments, [y]),
-        initial=initial,
-        step_size=params.T, step_size_parameter="T", exact_step=True, feedthrough=True,
-        output_variability="discrete", variables=tuple(variables),
-        parameter_check=ca.Function("exo_check", [check], [violated]), check_messages=messages,
+        initial=_initial(sym, len(parameters), x.numel()),
+        step_size=params.T, step_size_parameter="T", exact_step=True,
+        output_variability="discrete", variables=tuple(parameters + _io_variables(mpc)),
+        check=ParameterCheck.combine("exo_check", [v.name for v in parameters], checks),
         documentation=_DOCUMENTATION, solve=solve, warning_outputs=warnings,
     )
 

@@ -85,9 +85,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from plant_fmu.sea_fmu import fmi_name
+from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
 from plant_fmu.sea_model import N_PARAMETERS, sea_inertia, sea_inverse_dynamics
-from plant_fmu.sea_parameters import JOINT_NAMES, PARAMETER_DESCRIPTIONS, PARAMETER_NAMES, PARAMETER_UNITS
+from plant_fmu.sea_parameters import JOINT_NAMES, PARAMETER_DESCRIPTIONS, PARAMETER_NAMES, PARAMETER_UNITS, fmi_name
 
 from .funnel import desired_next_error, error_ratio, next_funnel, reaching_law
 from .nominal_model import POSITIVE, TABLE1, NominalModel
@@ -273,7 +273,7 @@ class ExoControllerParameters:
     chi_lower_0: tuple[float, float, float] = (1.0, 1.0, 1.0)
     tau_max: tuple[float, float, float] = (100.0, 100.0, 100.0)
     tau_0: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    T: float = 1e-3
+    T: float = SAMPLE_TIME
     nominal: NominalModel = TABLE1
 
     def __post_init__(self) -> None:
@@ -296,11 +296,7 @@ class ExoControllerParameters:
         if not isinstance(self.nominal, NominalModel):
             raise ValueError(f"nominal = {self.nominal!r}: expected a NominalModel")
         # The conditions are those the FMU checks at fmi2ExitInitializationMode: one source.
-        p = parameter_vector(self)
-        violated = np.asarray(parameter_check()(p)).ravel()
-        for flag, (slot, message) in zip(violated, CHECKS):
-            if flag:
-                raise ValueError(f"{message} (got {slot} = {p[SLOT_INDEX[slot]]:g})")
+        parameter_check().raise_errors(fmu_parameters(self))
 
 
 def parameter_vector(params: ExoControllerParameters) -> np.ndarray:
@@ -348,43 +344,34 @@ def _nominal_plant_vector(p: ca.SX) -> ca.SX:
     return ca.vertcat(*entries)
 
 
-def _checks() -> tuple[tuple[str, object, str], ...]:
-    """(slot, condition on p that is true when violated, message), per joint."""
-    checks = [("T", lambda p: p[SLOT_INDEX["T"]] <= 0, "T: expected T > 0 (s)")]
+def _conditions() -> list[tuple[object, str]]:
+    """(violated(P), message), per joint: ``P`` the parameters by FMU name."""
+    conditions = [(lambda P: P["T"] <= 0, "T: expected T > 0 (s)")]
 
     def per_joint(name: str, condition, expected: str) -> None:
-        for i in range(N):
-            slot = f"{name}[{i + 1}]"
-            checks.append((slot, functools.partial(condition, i=i), f"{slot}: expected {expected}"))
+        for i in range(1, N + 1):
+            slot = f"{name}[{i}]"
+            conditions.append((functools.partial(condition, i=i), f"{slot}: expected {expected}"))
 
-    def value(p, name, i):
-        return p[SLOT_INDEX[f"{name}[{i + 1}]"]]
-
-    per_joint("Kp", lambda p, i: value(p, "Kp", i) <= 0, "Kp > 0 (N.m/rad)")
-    per_joint("Ki", lambda p, i: value(p, "Ki", i) <= 0, "Ki > 0 (N.m/rad per sample)")
-    per_joint("Kd", lambda p, i: value(p, "Kd", i) < 0, "Kd >= 0 (N.m/rad)")
-    per_joint("ppc_q", lambda p, i: ca.logic_or(value(p, "ppc_q", i) * p[SLOT_INDEX["T"]] <= 0,
-                                                value(p, "ppc_q", i) * p[SLOT_INDEX["T"]] >= 1),
+    per_joint("Kp", lambda P, i: P[f"Kp[{i}]"] <= 0, "Kp > 0 (N.m/rad)")
+    per_joint("Ki", lambda P, i: P[f"Ki[{i}]"] <= 0, "Ki > 0 (N.m/rad per sample)")
+    per_joint("Kd", lambda P, i: P[f"Kd[{i}]"] < 0, "Kd >= 0 (N.m/rad)")
+    per_joint("ppc_q", lambda P, i: ca.logic_or(P[f"ppc_q[{i}]"] * P["T"] <= 0, P[f"ppc_q[{i}]"] * P["T"] >= 1),
               "0 < ppc_q * T < 1")
-    per_joint("kappa", lambda p, i: ca.logic_or(value(p, "kappa", i) <= 0, value(p, "kappa", i) >= 1),
-              "0 < kappa < 1")
-    per_joint("rho_inf", lambda p, i: value(p, "rho_inf", i) < 0, "rho_inf >= 0 (rad)")
-    per_joint("rho_0", lambda p, i: value(p, "rho_0", i) < value(p, "rho_inf", i), "rho_0 >= rho_inf (rad)")
-    per_joint("chi_upper_0", lambda p, i: value(p, "chi_upper_0", i) <= 0, "chi_upper_0 > 0")
-    per_joint("chi_lower_0", lambda p, i: value(p, "chi_lower_0", i) <= 0, "chi_lower_0 > 0")
-    per_joint("tau_max", lambda p, i: value(p, "tau_max", i) <= 0, "tau_max > 0 (N.m)")
-    return tuple(checks)
+    per_joint("kappa", lambda P, i: ca.logic_or(P[f"kappa[{i}]"] <= 0, P[f"kappa[{i}]"] >= 1), "0 < kappa < 1")
+    per_joint("rho_inf", lambda P, i: P[f"rho_inf[{i}]"] < 0, "rho_inf >= 0 (rad)")
+    per_joint("rho_0", lambda P, i: P[f"rho_0[{i}]"] < P[f"rho_inf[{i}]"], "rho_0 >= rho_inf (rad)")
+    per_joint("chi_upper_0", lambda P, i: P[f"chi_upper_0[{i}]"] <= 0, "chi_upper_0 > 0")
+    per_joint("chi_lower_0", lambda P, i: P[f"chi_lower_0[{i}]"] <= 0, "chi_lower_0 > 0")
+    per_joint("tau_max", lambda P, i: P[f"tau_max[{i}]"] <= 0, "tau_max > 0 (N.m)")
+    return conditions
 
 
-#: Cross-parameter conditions: (slot, violated(p), message naming the parameter).
-CHECKS = tuple((slot, message) for slot, _, message in _checks())
-
-
-@functools.lru_cache(maxsize=None)
-def parameter_check() -> ca.Function:
-    """``check(p) -> violated``: 1 per entry of :data:`CHECKS` that ``p`` violates."""
-    p = ca.SX.sym("p", len(PARAMETER_SLOTS))
-    return ca.Function("exo_check", [p], [ca.vertcat(*[condition(p) for _, condition, _ in _checks()])])
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The conditions across the controller's parameters (:data:`PARAMETER_SLOTS`), part of the FMU's check,
+    which :class:`ExoControllerParameters` evaluates too."""
+    return ParameterCheck.of("exo_check", [slot.name for slot in PARAMETER_SLOTS], _conditions())
 
 
 @functools.lru_cache(maxsize=None)

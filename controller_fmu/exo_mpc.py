@@ -69,8 +69,8 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from scipy.signal import cont2discrete, ss2tf
 
+from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
 from plant_fmu.arx import ArxModel, shift_history
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_inertia
@@ -97,11 +97,13 @@ JOINT_TUNING = (("dtau_max", "N.m", "rate bound |tau(k) - tau(k-1)| <= dtau_max 
 
 
 def joint_models(nominal: NominalModel = TABLE1, drives: SeaParameters = TRUE_PLANT,
-                 posture: np.ndarray | None = None, T: float = 1e-3) -> tuple[ArxModel, ...]:
+                 posture: np.ndarray | None = None, T: float = SAMPLE_TIME) -> tuple[ArxModel, ...]:
     """Per joint, the ARX model (order 5, 5) of the module docstring: ``q`` (rad) per ``tau_cmd``
     (N.m), zero-order hold at ``T`` (s), link inertia ``H_ii`` of ``nominal`` at ``posture``
     (rad; default the mean of one gait cycle); springs, rotors, friction and drive from the
     catalogue values ``drives`` (the links of ``drives`` are not used)."""
+    from scipy.signal import cont2discrete, ss2tf  # seconds to import: only when a model is built
+
     if posture is None:
         gait = GaitParameters()
         posture = evaluate(gait, np.arange(0.0, gait.period, T) + gait.ramp_time)[0].mean(axis=0)
@@ -171,12 +173,13 @@ class ExoMpcParameters:
                                         for m in self.models):
             raise ValueError(f"models: expected {N} ArxModel of orders up to {JOINT_ORDER}")
         # The conditions the FMU checks at fmi2ExitInitializationMode: one source.
-        violated = np.asarray(parameter_check()(parameter_vector(self))).ravel()
-        for flag, message in zip(violated, CHECK_MESSAGES):
-            if flag:
-                raise ValueError(message)
+        parameter_check().raise_errors(dict(zip(parameter_names(), parameter_vector(self))))
 
 
+@functools.cache
+def default_mpc() -> ExoMpcParameters:
+    """The MPC the exoskeleton FMU is built with unless told otherwise (its joint models built on first use)."""
+    return ExoMpcParameters()
 
 
 def parameter_names() -> tuple[str, ...]:
@@ -205,27 +208,18 @@ def parameter_description(name: str) -> tuple[str, str, float]:
             f"(q - q_ref per tau - tau_ff; 0 above the model's order)", "", -math.inf)
 
 
-def _checks() -> list[tuple[object, str]]:
-    n_c = N * JOINT_ORDER
-    checks = []
-    for k, (name, _, meaning) in enumerate(JOINT_TUNING):
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The conditions on mode 3's parameters (:func:`parameter_names`), part of the FMU's check, which
+    :class:`ExoMpcParameters` evaluates too."""
+    conditions = []
+    for name, _, _ in JOINT_TUNING:
         strict = name in ("dtau_max", "mpc_weight_error")
-        for i in range(N):
-            slot = 2 * n_c + k * N + i
-            condition = (lambda p, s=slot: p[s] <= 0) if strict else (lambda p, s=slot: p[s] < 0)
-            checks.append((condition, f"{name}[{i + 1}]: expected {name} {'>' if strict else '>='} 0"))
-    return checks
-
-
-#: One message per entry of :func:`parameter_check`, naming the parameter.
-CHECK_MESSAGES = tuple(message for _, message in _checks())
-
-
-@functools.lru_cache(maxsize=None)
-def parameter_check() -> ca.Function:
-    """``check(p_mpc) -> violated``: 1 per entry of :data:`CHECK_MESSAGES` that ``p_mpc`` violates."""
-    p = ca.SX.sym("p_mpc", len(parameter_names()))
-    return ca.Function("exo_mpc_check", [p], [ca.vertcat(*[condition(p) for condition, _ in _checks()])])
+        for i in range(1, N + 1):
+            slot = f"{name}[{i}]"
+            violated = (lambda P, s=slot: P[s] <= 0) if strict else (lambda P, s=slot: P[s] < 0)
+            conditions.append((violated, f"{slot}: expected {name} {'>' if strict else '>='} 0"))
+    return ParameterCheck.of("exo_mpc_check", parameter_names(), conditions)
 
 
 def mpc_state_size(moves: int) -> int:
@@ -342,14 +336,11 @@ def exo_mpc_law_function(horizon: int, moves: int) -> ca.Function:
                        ["x", "w", "p", "p_mpc", "s"], ["tau", "x_next", "diag"])
 
 
-#: The MPC the exoskeleton FMU is built with unless told otherwise.
-EXO_MPC = ExoMpcParameters()
-
-
 class ExoMpcController:
     """Mode 3 from Python: the state kept here, one :meth:`step` per sample (solve, then law)."""
 
-    def __init__(self, params: ExoControllerParameters, mpc: ExoMpcParameters = EXO_MPC) -> None:
+    def __init__(self, params: ExoControllerParameters, mpc: ExoMpcParameters | None = None) -> None:
+        mpc = default_mpc() if mpc is None else mpc
         if params.mode != ExoMode.MPC_FF_PPC:
             raise ValueError(f"mode = {params.mode!r}: ExoMpcController runs mode 3 (MPC_FF_PPC)")
         self.solves = [exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i) for i in range(N)]

@@ -59,10 +59,16 @@ no division by zero.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import casadi as ca
+
+from fmu_builder.spec import ParameterCheck
+
+#: The funnel's parameters, as the controller FMUs name them.
+FUNNEL_PARAMETERS = ("kappa", "rho_0", "rho_inf", "chi_upper_0", "chi_lower_0")
 
 
 @dataclass(frozen=True)
@@ -92,18 +98,20 @@ class FunnelParameters:
     chi_lower_0: float = 1.0
 
     def __post_init__(self) -> None:
-        _require_finite(self, ("kappa", "rho_0", "rho_inf", "chi_upper_0", "chi_lower_0"))
-        if not 0.0 < self.kappa < 1.0:
-            raise ValueError(f"kappa = {self.kappa!r}: expected 0 < kappa < 1")
-        if self.rho_inf < 0.0:
-            raise ValueError(f"rho_inf = {self.rho_inf!r}: expected rho_inf >= 0")
-        if self.rho_0 < self.rho_inf:
-            raise ValueError(
-                f"rho_0 = {self.rho_0!r}: expected rho_0 >= rho_inf = {self.rho_inf!r}"
-            )
-        for name in ("chi_upper_0", "chi_lower_0"):
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected {name} > 0")
+        _require_finite(self, FUNNEL_PARAMETERS)
+        parameter_check().raise_errors({name: getattr(self, name) for name in FUNNEL_PARAMETERS})
+
+
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The funnel's conditions on :data:`FUNNEL_PARAMETERS`, part of the SISO controller FMU's check."""
+    return ParameterCheck.of("funnel_check", FUNNEL_PARAMETERS, (
+        (lambda P: ca.logic_or(P["kappa"] <= 0, P["kappa"] >= 1), "kappa: expected 0 < kappa < 1"),
+        (lambda P: P["rho_inf"] < 0, "rho_inf: expected rho_inf >= 0"),
+        (lambda P: P["rho_0"] < P["rho_inf"], "rho_0: expected rho_0 >= rho_inf"),
+        (lambda P: P["chi_upper_0"] <= 0, "chi_upper_0: expected chi_upper_0 > 0"),
+        (lambda P: P["chi_lower_0"] <= 0, "chi_lower_0: expected chi_lower_0 > 0"),
+    ))
 
 
 def _require_finite(obj: object, names: tuple[str, ...]) -> None:

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from fmu_builder.spec import ParameterCheck
 from plant_fmu.arx import ArxModel, shift_history
 
 from .siso_laws import DIAGNOSTICS as SISO_DIAGNOSTICS
@@ -89,7 +90,9 @@ class MpcParameters:
         M, the control horizon: the first M increments are decided, u is held after them;
         1 <= M <= N. None (the default) takes min(N, :data:`DEFAULT_MOVES`).
     weight_error, weight_input, weight_increment : float
-        w_e > 0, w_u >= 0, w_du >= 0 (see the module docstring).
+        w_e > 0, w_u >= 0, w_du >= 0 (see the module docstring); the FMU's ``mpc_weight_error``,
+        ``mpc_weight_input``, ``mpc_weight_increment``, whose conditions (:func:`parameter_check`) and
+        messages these are.
     du_max : float
         |du| <= du_max per sample (unit of u), > 0; ``inf`` for none. (|u| <= u_max is the
         SISO law's ``u_max``.)
@@ -117,15 +120,34 @@ class MpcParameters:
             object.__setattr__(self, "moves", min(self.horizon, DEFAULT_MOVES))
         if isinstance(self.moves, bool) or not isinstance(self.moves, int) or not 1 <= self.moves <= self.horizon:
             raise ValueError(f"moves = {self.moves!r}: expected an integer in 1..horizon = {self.horizon}")
-        for name, strict in (("weight_error", True), ("weight_input", False), ("weight_increment", False)):
+        for name in ("weight_error", "weight_input", "weight_increment"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or \
-                    (value <= 0 if strict else value < 0):
-                raise ValueError(f"{name} = {value!r}: expected a finite number {'>' if strict else '>='} 0")
-        if isinstance(self.du_max, bool) or not isinstance(self.du_max, (int, float)) or not self.du_max > 0:
-            raise ValueError(f"du_max = {self.du_max!r}: expected du_max > 0 (inf for none)")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{name} = {value!r}: expected a finite number")
+        if isinstance(self.du_max, bool) or not isinstance(self.du_max, (int, float)) or math.isnan(self.du_max):
+            raise ValueError(f"du_max = {self.du_max!r}: expected a number > 0 (inf for none)")
         if not isinstance(self.ppc, bool):
             raise ValueError(f"ppc = {self.ppc!r}: expected True or False")
+        parameter_check().raise_errors(
+            {"mpc_weight_error": self.weight_error, "mpc_weight_input": self.weight_input,
+             "mpc_weight_increment": self.weight_increment, "du_max": self.du_max})
+
+
+#: The FMU parameters of the MPC's tuning (law 4 of the SISO controller FMU), in the order of
+#: :func:`parameter_vector`'s tail after ``ppc``.
+MPC_PARAMETERS = ("mpc_weight_error", "mpc_weight_input", "mpc_weight_increment", "du_max")
+
+
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The MPC's conditions on :data:`MPC_PARAMETERS`, part of the SISO controller FMU's check (with law 4),
+    which :class:`MpcParameters` evaluates too."""
+    return ParameterCheck.of("mpc_check", MPC_PARAMETERS, (
+        (lambda P: P["mpc_weight_error"] <= 0, "mpc_weight_error: expected mpc_weight_error > 0"),
+        (lambda P: P["mpc_weight_input"] < 0, "mpc_weight_input: expected mpc_weight_input >= 0"),
+        (lambda P: P["mpc_weight_increment"] < 0, "mpc_weight_increment: expected mpc_weight_increment >= 0"),
+        (lambda P: P["du_max"] <= 0, "du_max: expected du_max > 0"),
+    ))
 
 
 def parameter_vector(model: ArxModel, params: SisoLawParameters, mpc: MpcParameters) -> np.ndarray:

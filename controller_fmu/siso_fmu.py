@@ -21,8 +21,9 @@ Variables: parameters ``law`` (0 OSAC, 1 OSAC_PPC, 2 IMPROVED_OSAC_PPC,
 ``bound_upper``, ``bound_lower``, ``tau_e``, ``outside_funnel``, ``measurement_hold``,
 ``qp_fallback``. The start values are Example 1's OSAC-PPC as printed (T = 0.5 ms, q = 300,
 kappa = 0.05, rho_0 = 10, rho_inf = 0.5, chi_upper_0 = 2, chi_lower_0 = 1, a = 1, b = 2) on
-the Example 1 plant. The parameter conditions are those of
-:data:`controller_fmu.siso_laws.CHECKS`, refused when leaving initialization.
+the Example 1 plant. The parameter conditions are those of the laws, the funnel and the MPC
+(:func:`controller_fmu.siso_laws.parameter_check`, :func:`controller_fmu.funnel.parameter_check`,
+:func:`controller_fmu.mpc_laws.parameter_check`), refused when leaving initialization.
 """
 
 from __future__ import annotations
@@ -31,13 +32,15 @@ import functools
 
 import casadi as ca
 
-from fmu_builder import FmuSpec, FmuVariable
+from fmu_builder import FmuSpec, FmuVariable, ParameterCheck
 
 from plant_fmu.arx import EXAMPLE1_PLANT, ArxModel
 
-from .mpc_laws import DIAGNOSTICS, NO_LIMIT, MpcParameters, mpc_law_function, mpc_solve_function, solution_size
+from . import funnel, mpc_laws, siso_laws
+from .mpc_laws import DIAGNOSTICS, MPC_PARAMETERS, NO_LIMIT, MpcParameters, mpc_law_function, mpc_solve_function
+from .mpc_mode import MpcMode, horizon_variables
 from .siso_laws import DIAGNOSTICS as SISO_DIAGNOSTICS
-from .siso_laws import CHECKED, CHECKS, FMU_NAMES, Law, SisoLawParameters, law_function, state_size
+from .siso_laws import Law, SisoLawParameters, law_function, state_size
 
 ORDER = 4  #: largest ARX order the FMU takes
 MPC_PPC = 4  #: the ``law`` value of MPC-PPC
@@ -91,37 +94,21 @@ _PARAMETERS = (
 )
 
 
-#: The parameters only law 4 uses.
-_MPC_PARAMETERS = ("mpc_weight_error", "mpc_weight_input", "mpc_weight_increment", "du_max")
-
-
-def _parameter_rows(mpc: MpcParameters | None) -> tuple:
-    """The parameter table; with the MPC, its horizons (fixed at build: minimum = maximum = the value)."""
+def _parameter_variables(mpc: MpcParameters | None) -> list[FmuVariable]:
+    """The parameters; with the MPC, its horizons (fixed at build: minimum = maximum = the value)."""
+    rows = _PARAMETERS
     if mpc is None:
         law = _PARAMETERS[0][:-1] + (int(Law.NGUYEN2017),)
-        return (law,) + tuple(row for row in _PARAMETERS[1:] if row[0] not in _MPC_PARAMETERS)
-    return _PARAMETERS + (
-        ("mpc_horizon", "law 4: prediction horizon N (samples), fixed when the FMU is built", "", mpc.horizon,
-         "Integer", mpc.horizon, mpc.horizon),
-        ("mpc_moves", "law 4: control horizon M, decided increments (samples), fixed when the FMU is built", "",
-         mpc.moves, "Integer", mpc.moves, mpc.moves),
-    )
+        rows = (law,) + tuple(row for row in _PARAMETERS[1:] if row[0] not in MPC_PARAMETERS)
+    variables = []
+    for index, (name, description, unit, start, type_, minimum, maximum) in enumerate(rows):
+        bounds = {} if minimum is None else {"minimum": minimum, "maximum": maximum}
+        variables.append(FmuVariable(name, "parameter", index, description, unit=unit, start=start, type=type_,
+                                     **bounds))
+    if mpc is not None:
+        variables += horizon_variables("law 4", mpc.horizon, mpc.moves, len(rows))
+    return variables
 
-
-def _law_checks() -> tuple:
-    """The SISO laws' own conditions (:data:`~controller_fmu.siso_laws.CHECKS`) on the FMU's parameters."""
-    def on_fmu(check):
-        return lambda P: check.violated({name: P[FMU_NAMES[name]] for name in CHECKED})
-    return tuple((FMU_NAMES[check.name], on_fmu(check), check.message(FMU_NAMES)) for check in CHECKS)
-
-
-_MPC_CHECKS = (
-    ("mpc_weight_error", lambda P: P["mpc_weight_error"] <= 0, "mpc_weight_error: expected mpc_weight_error > 0"),
-    ("mpc_weight_input", lambda P: P["mpc_weight_input"] < 0, "mpc_weight_input: expected mpc_weight_input >= 0"),
-    ("mpc_weight_increment", lambda P: P["mpc_weight_increment"] < 0,
-     "mpc_weight_increment: expected mpc_weight_increment >= 0"),
-    ("du_max", lambda P: P["du_max"] <= 0, "du_max: expected du_max > 0"),
-)
 
 #: Inputs of the FMU, in order, and where each goes in the law's w = [y, y_ref, y_ref_next].
 INPUTS = (("y_ref", "reference y_d(k) at the communication point t_k", 1),
@@ -176,6 +163,49 @@ def _law_parameter_vector(law: Law, P: dict):
                       P["shape_b"])
 
 
+def _one_step_laws(x, w, P, sym) -> tuple:
+    """(u, x_next, diag) of laws 0-3, the one selected by ``law`` (law 0's under law 4); ``diag`` in the
+    order of :data:`~controller_fmu.mpc_laws.DIAGNOSTICS`, the MPC's own entries 0 (no QP)."""
+    n_siso = state_size(ORDER, ORDER)
+    n_extra = len(DIAGNOSTICS) - len(SISO_DIAGNOSTICS)
+    results = {}
+    for law in Law:
+        u, x_next, diag = law_function(law, ORDER, ORDER)(x[:n_siso], w, _law_parameter_vector(law, P))
+        # A one-step-ahead law leaves the MPC's warm start as it is and reports no QP.
+        results[law] = (u, ca.vertcat(x_next, x[n_siso:]), ca.vertcat(diag, sym.zeros(n_extra)))
+
+    def selected(index: int):
+        value = results[Law.OSAC][index]
+        for law in (Law.OSAC_PPC, Law.IMPROVED_OSAC_PPC, Law.NGUYEN2017):
+            value = ca.if_else(P["law"] == int(law), results[law][index], value)
+        return value
+
+    return selected(0), selected(1), selected(2)
+
+
+def _with_law_4(mpc: MpcParameters, x, inputs, w, p, P, laws_0_3: tuple) -> tuple[MpcMode, tuple]:
+    """Law 4 (MPC-PPC) added to the laws 0-3: its solve stage (the QP) and (u, x_next, diag) of the selected law.
+
+    The funnel diagnostics (e, rho, bounds, outside_funnel, measurement_hold) are computed alike in every
+    law: they come from the branch of laws 0-3, whose outputs keep their own input dependencies (rho and
+    the bounds depend on none).
+    """
+    # NO_LIMIT stands for no bound; the QP takes it as one (NO_LIMIT exceeds mpc_laws.NO_BOUND).
+    p_mpc = ca.vertcat(_law_parameter_vector(Law.OSAC_PPC, P), 1.0, *[P[name] for name in MPC_PARAMETERS])
+    qp = mpc_solve_function(ORDER, ORDER, mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_mpc)
+    mode = MpcMode.build(P["law"] == MPC_PPC, [x, inputs, p], [("siso_solve", qp)])
+    u_4, x_next_4, diag_4 = mpc_law_function(ORDER, ORDER, mpc.horizon, mpc.moves)(x, w, p_mpc, mode.s)
+    u, x_next, diag = laws_0_3
+    n = len(SISO_DIAGNOSTICS)
+    u, x_next, extra = mode.choose((u_4, x_next_4, diag_4[n:]), (u, x_next, diag[n:]))
+    return mode, (u, x_next, ca.vertcat(diag[:n], extra))
+
+
+def _io_variables(outputs) -> list[FmuVariable]:
+    return ([FmuVariable(name, "input", index, description) for index, (name, description, _) in enumerate(INPUTS)]
+            + [FmuVariable(name, "output", index, description) for index, (name, description, _) in enumerate(outputs)])
+
+
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
 def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
     """The FMU specification of ``PPCSisoController``, law 4 built with ``mpc``'s horizon N, control
@@ -185,89 +215,38 @@ def siso_fmu_spec(mpc: MpcParameters | None = FMU_MPC) -> FmuSpec:
     ``mpc = None`` leaves law 4 out: laws 0-3 alone, in CasADi SX, which the loop analysis of
     :mod:`orchestration.paper.stability` differentiates (a QP solution has no derivatives in CasADi).
     """
-    rows = _parameter_rows(mpc)
-    names = [row[0] for row in rows]
+    parameters = _parameter_variables(mpc)
+    names = [v.name for v in parameters]
     sym = ca.SX if mpc is None else ca.MX
     p = sym.sym("p", len(names))
     P = dict(zip(names, ca.vertsplit(p)))
-    n_siso = state_size(ORDER, ORDER)
-    x = sym.sym("x", n_siso + (0 if mpc is None else mpc.moves))
+    x = sym.sym("x", state_size(ORDER, ORDER) + (0 if mpc is None else mpc.moves))
     inputs = sym.sym("inputs", len(INPUTS))
     w = ca.vertcat(*[inputs[k] for k in sorted(range(len(INPUTS)), key=lambda k: INPUTS[k][2])])
-    n_extra = len(DIAGNOSTICS) - len(SISO_DIAGNOSTICS)
-    results = {}
-    for law in Law:
-        u, x_next, diag = law_function(law, ORDER, ORDER)(x[:n_siso], w, _law_parameter_vector(law, P))
-        # A one-step-ahead law leaves the MPC's warm start as it is and reports no QP.
-        results[int(law)] = (u, ca.vertcat(x_next, x[n_siso:]), ca.vertcat(diag, sym.zeros(n_extra)))
+    u, x_next, diag = _one_step_laws(x, w, P, sym)
+    arguments, solve, outputs, warnings = [x, inputs, p], (), OUTPUTS, ()
+    checks = [siso_laws.parameter_check(), funnel.parameter_check()]
     if mpc is not None:
-        # NO_LIMIT stands for no bound; the QP takes it as one (NO_LIMIT exceeds mpc_laws.NO_BOUND).
-        p_mpc = ca.vertcat(_law_parameter_vector(Law.OSAC_PPC, P), 1.0, P["mpc_weight_error"],
-                           P["mpc_weight_input"], P["mpc_weight_increment"], P["du_max"])
-        is_mpc = P["law"] == MPC_PPC
-        # The solve stage: the QP, solved only when law 4 is selected (short-circuited).
-        n_s = solution_size(mpc.moves)
-        s = ca.if_else(is_mpc, mpc_solve_function(ORDER, ORDER, mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_mpc),
-                       ca.MX.zeros(n_s), True)
-        solve = ca.Function("siso_solve", [x, inputs, p], [s])
-        s_in = ca.MX.sym("s", n_s)
-        u_4, x_next_4, diag_4 = mpc_law_function(ORDER, ORDER, mpc.horizon, mpc.moves)(x, w, p_mpc, s_in)
-        # Its funnel diagnostics are those of OSAC-PPC, the law it builds on.
-        siso_diag = results[int(Law.OSAC_PPC)][2][:len(SISO_DIAGNOSTICS)]
-        results[MPC_PPC] = (u_4, x_next_4, ca.vertcat(siso_diag, diag_4[-n_extra:]))
-
-    def selected(index: int):
-        value = results[int(Law.OSAC)][index]
-        for law, result in results.items():
-            if law not in (int(Law.OSAC), MPC_PPC):
-                value = ca.if_else(P["law"] == law, result[index], value)
-        return value
-
-    # The funnel diagnostics (e, rho, bounds, outside_funnel, measurement_hold) are computed alike in
-    # every law: they come from the branch of laws 0-3 (law 0's under law 4), whose outputs keep their
-    # own input dependencies (rho and the bounds depend on none).
-    u, x_next, diag = selected(0), selected(1), selected(2)
-    if mpc is not None:
-        # Short-circuited: laws 0-3 do not pay for law 4's judgement of its QP.
-        n_x = x.numel()
-        u_4, x_next_4, diag_4 = results[MPC_PPC]
-        chosen = ca.if_else(P["law"] == MPC_PPC, ca.vertcat(u_4, x_next_4, diag_4[len(SISO_DIAGNOSTICS):]),
-                            ca.vertcat(u, x_next, diag[len(SISO_DIAGNOSTICS):]), True)
-        u, x_next = chosen[0], chosen[1:1 + n_x]
-        diag = ca.vertcat(diag[:len(SISO_DIAGNOSTICS)], chosen[1 + n_x:])
-    outputs = OUTPUTS + (() if mpc is None else (QP_FALLBACK_OUTPUT,))
+        mode, (u, x_next, diag) = _with_law_4(mpc, x, inputs, w, p, P, (u, x_next, diag))
+        arguments, solve = arguments + [mode.s], mode.solve
+        outputs += (QP_FALLBACK_OUTPUT,)
+        warnings = (("qp_fallback", "the QP solution of law 4 was rejected: Eq. 24's increment, saturated to "
+                     "the bounds, was applied"),)
+        checks.append(mpc_laws.parameter_check())
     diag_index = {name: i for i, name in enumerate(DIAGNOSTICS)}
     y = ca.vertcat(*[u if source is None else diag[diag_index[source]] for _, _, source in outputs])
     x0 = ca.vertcat(P["rho_0"], P["chi_upper_0"], P["chi_lower_0"], sym.zeros(x.numel() - 3))
-    checks = _law_checks() + (() if mpc is None else _MPC_CHECKS)
-    violated = ca.vertcat(*[condition(P) for _, condition, _ in checks])
-
-    variables = []
-    for index, (name, description, unit, start, type_, minimum, maximum) in enumerate(rows):
-        bounds = {} if minimum is None else {"minimum": minimum, "maximum": maximum}
-        variables.append(FmuVariable(name, "parameter", index, description, unit=unit, start=start,
-                                     type=type_, **bounds))
-    for index, (name, description, _) in enumerate(INPUTS):
-        variables.append(FmuVariable(name, "input", index, description))
-    for index, (name, description, _) in enumerate(outputs):
-        variables.append(FmuVariable(name, "output", index, description))
-    arguments = [x, inputs, p] + ([] if mpc is None else [s_in])
-    output = ca.Function("siso_output", arguments, [y])
-    update = ca.Function("siso_update", arguments, [x_next])
     return FmuSpec(
         model_name="PPCSisoController",
         description="Prescribed-performance sliding-mode laws for an ARX plant (Zhang et al. 2025, Eq. 24-28), "
                     "and MPC-PPC",
-        update=update, output=output,
+        update=ca.Function("siso_update", arguments, [x_next]),
+        output=ca.Function("siso_output", arguments, [y]),
         initial=ca.Function("siso_initial", [p], [x0]),
-        step_size=_DEFAULT.T, step_size_parameter="T", exact_step=True, feedthrough=True,
-        output_variability="discrete", variables=tuple(variables),
-        parameter_check=ca.Function("siso_check", [p], [violated]),
-        check_messages=tuple(message for _, _, message in checks),
-        documentation=_DOCUMENTATION,
-        solve=() if mpc is None else (solve,),
-        warning_outputs=() if mpc is None else (("qp_fallback", "the QP solution of law 4 was rejected: "
-                                                 "Eq. 24's increment, saturated to the bounds, was applied"),),
+        step_size=_DEFAULT.T, step_size_parameter="T", exact_step=True,
+        output_variability="discrete", variables=tuple(parameters + _io_variables(outputs)),
+        check=ParameterCheck.combine("siso_check", names, checks),
+        documentation=_DOCUMENTATION, solve=solve, warning_outputs=warnings,
     )
 
 

@@ -97,12 +97,12 @@ import enum
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Callable
 
 import casadi as ca
 import numpy as np
 
-from plant_fmu.arx import ArxModel, shift_history
+from fmu_builder.spec import ParameterCheck
+from plant_fmu.arx import EXAMPLE1_T, ArxModel, shift_history
 
 from .funnel import (
     FunnelParameters,
@@ -153,66 +153,27 @@ STATE_INDEX = {name: i for i, name in enumerate(STATE_HEAD)}
 PARAMETER_NAMES = ("q", "T", "kappa", "rho_inf", "lam", "u_max", "shape_a", "shape_b")
 
 
-@dataclass(frozen=True)
-class Check:
-    """One condition on a law's settings, shared by Python, the FMU and the C library.
-
-    Attributes
-    ----------
-    name : str
-        The setting the condition is reported on (the Python name; see :data:`FMU_NAMES`).
-    violated : callable
-        ``violated(P) -> bool-like``: true when the condition fails. ``P`` maps the names
-        of :data:`CHECKED` to floats or CasADi symbols; written with operators and CasADi
-        logic only, so that it evaluates on both.
-    expected : str
-        The expected range, with the names as ``{name}`` fields (formatted with the
-        Python or the FMU names).
-    """
-
-    name: str
-    violated: Callable
-    expected: str
-
-    def expected_range(self, names: dict[str, str]) -> str:
-        """The expected range in the given spelling of the names (:data:`PYTHON_NAMES`, :data:`FMU_NAMES`)."""
-        return self.expected.format(**names)
-
-    def message(self, names: dict[str, str]) -> str:
-        """``"<name>: expected <range>"`` in the given spelling of the names."""
-        return f"{names[self.name]}: expected {self.expected_range(names)}"
+#: The FMU parameters the laws' own conditions read (:func:`parameter_check`), as the controller FMU names them.
+LAW_PARAMETERS = ("law", "b[1]", "T", "ppc_q", "lambda", "u_max", "shape_a", "shape_b")
 
 
-#: The settings the checks read: the law's own, the funnel's and the model's b_1.
-CHECKED = ("law", "q", "T", "lam", "u_max", "shape_a", "shape_b", "kappa", "rho_0", "rho_inf", "chi_upper_0",
-           "chi_lower_0", "b_1")
-#: The FMU's names of the checked settings (the others are spelled alike).
-FMU_NAMES = {name: name for name in CHECKED} | {"q": "ppc_q", "lam": "lambda", "b_1": "b[1]"}
-PYTHON_NAMES = {name: name for name in CHECKED}
-
-#: Every condition on a SISO law's settings, in the order they are reported.
-CHECKS = (
-    Check("T", lambda P: P["T"] <= 0, "{T} > 0 (s)"),
-    Check("q", lambda P: ca.logic_or(P["q"] * P["T"] <= 0, P["q"] * P["T"] >= 1), "0 < {q}*{T} < 1"),
-    Check("kappa", lambda P: ca.logic_or(P["kappa"] <= 0, P["kappa"] >= 1), "0 < {kappa} < 1"),
-    Check("rho_inf", lambda P: P["rho_inf"] < 0, "{rho_inf} >= 0"),
-    Check("rho_0", lambda P: P["rho_0"] < P["rho_inf"], "{rho_0} >= {rho_inf}"),
-    Check("chi_upper_0", lambda P: P["chi_upper_0"] <= 0, "{chi_upper_0} > 0"),
-    Check("chi_lower_0", lambda P: P["chi_lower_0"] <= 0, "{chi_lower_0} > 0"),
-    Check("lam", lambda P: P["lam"] < 0, "{lam} >= 0"),
-    Check("lam", lambda P: ca.logic_and(P["lam"] != 0, P["law"] != int(Law.IMPROVED_OSAC_PPC)),
-          "{lam} = 0 (only law 2, IMPROVED_OSAC_PPC, uses it)"),
-    Check("u_max", lambda P: P["u_max"] <= 0, "{u_max} > 0"),
-    Check("shape_a", lambda P: P["shape_a"] <= 0, "{shape_a} > 0"),
-    Check("shape_b", lambda P: P["shape_b"] <= 0, "{shape_b} > 0"),
-    Check("b_1", lambda P: ca.logic_and(P["b_1"] == 0, P["lam"] == 0),
-          "{b_1} != 0 (the one-step-ahead laws divide by it), or law 2 with {lam} > 0"),
-)
-
-
-def violated_checks(values: dict) -> list[Check]:
-    """The :data:`CHECKS` that ``values`` (numbers, by the names of :data:`CHECKED`) fail."""
-    return [check for check in CHECKS if float(check.violated(values)) != 0.0]
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The laws' conditions on :data:`LAW_PARAMETERS`, part of the SISO controller FMU's check, which
+    :class:`SisoLawParameters` and :func:`check_model_for_law` evaluate too."""
+    return ParameterCheck.of("siso_law_check", LAW_PARAMETERS, (
+        (lambda P: P["T"] <= 0, "T: expected T > 0 (s)"),
+        (lambda P: ca.logic_or(P["ppc_q"] * P["T"] <= 0, P["ppc_q"] * P["T"] >= 1),
+         "ppc_q: expected 0 < ppc_q*T < 1"),
+        (lambda P: P["lambda"] < 0, "lambda: expected lambda >= 0"),
+        (lambda P: ca.logic_and(P["lambda"] != 0, P["law"] != int(Law.IMPROVED_OSAC_PPC)),
+         "lambda: expected lambda = 0 (only law 2, IMPROVED_OSAC_PPC, uses it)"),
+        (lambda P: P["u_max"] <= 0, "u_max: expected u_max > 0"),
+        (lambda P: P["shape_a"] <= 0, "shape_a: expected shape_a > 0"),
+        (lambda P: P["shape_b"] <= 0, "shape_b: expected shape_b > 0"),
+        (lambda P: ca.logic_and(P["b[1]"] == 0, P["lambda"] == 0),
+         "b[1]: expected b[1] != 0 (the one-step-ahead laws divide by it), or law 2 with lambda > 0"),
+    ))
 
 
 @dataclass(frozen=True)
@@ -224,14 +185,14 @@ class SisoLawParameters:
     law : Law
         Which law of the family.
     q : float
-        Reaching-law rate q (1/s), Eq. 17-18; ``q * T`` must lie in (0, 1).
+        Reaching-law rate q (1/s), Eq. 17-18; ``q * T`` must lie in (0, 1). The FMU's ``ppc_q``.
     T : float
-        Sample time T (s), > 0.
+        Sample time T (s), > 0; default Examples 1-2's 0.5 ms as printed.
     funnel : FunnelParameters
         Prescribed performance funnel (Eq. 5-7); the funnel of OSAC is reported, not used.
     lam : float
         Penalty lambda on the control increment (unit of y^2 / u^2), Eq. 28, >= 0;
-        used by IMPROVED_OSAC_PPC only (must be 0 for the others). With ``b_1 = 0``
+        used by IMPROVED_OSAC_PPC only (must be 0 for the others); the FMU's ``lambda``. With ``b_1 = 0``
         and ``lam > 0`` the law's gain ``b_1 / (b_1^2 + lam)`` is 0: it is defined
         but holds ``u`` at ``u(-1)``.
     u_max : float
@@ -239,11 +200,13 @@ class SisoLawParameters:
     shape_a, shape_b : float
         The shape constants a and b of Eq. 12-13 (-), > 0, as printed 1 and 2. Every law
         reports the transformed error ``(1/b) ln(a theta)``; NGUYEN2017 slides on it.
+
+    The conditions are the FMU's (:func:`parameter_check`), and so are the messages.
     """
 
     law: Law = Law.OSAC_PPC
     q: float = 300.0
-    T: float = 5e-4
+    T: float = EXAMPLE1_T
     funnel: FunnelParameters = field(default_factory=FunnelParameters)
     lam: float = 0.0
     u_max: float = math.inf
@@ -262,15 +225,12 @@ class SisoLawParameters:
         if isinstance(self.u_max, bool) or not isinstance(self.u_max, (int, float)) or math.isnan(self.u_max):
             raise ValueError(f"u_max = {self.u_max!r}: expected a number > 0 (inf for none)")
         # b_1 = 1 stands in for the model, which check_model_for_law checks.
-        for check in violated_checks(self._checked_values(b_1=1.0)):
-            value = getattr(self, check.name)  # the funnel's checks passed in FunnelParameters already
-            raise ValueError(f"{check.name} = {value!r}: expected {check.expected_range(PYTHON_NAMES)}")
+        parameter_check().raise_errors(self.law_values(b_1=1.0))
 
-    def _checked_values(self, b_1: float) -> dict[str, float]:
-        f = self.funnel
-        return {"law": int(self.law), "q": self.q, "T": self.T, "lam": self.lam, "u_max": self.u_max,
-                "shape_a": self.shape_a, "shape_b": self.shape_b, "kappa": f.kappa, "rho_0": f.rho_0,
-                "rho_inf": f.rho_inf, "chi_upper_0": f.chi_upper_0, "chi_lower_0": f.chi_lower_0, "b_1": b_1}
+    def law_values(self, b_1: float) -> dict[str, float]:
+        """The values of :data:`LAW_PARAMETERS` (FMU names) with the nominal model's ``b_1``."""
+        return {"law": int(self.law), "b[1]": b_1, "T": self.T, "ppc_q": self.q, "lambda": self.lam,
+                "u_max": self.u_max, "shape_a": self.shape_a, "shape_b": self.shape_b}
 
 
 def state_size(na: int, nb: int) -> int:
@@ -295,9 +255,8 @@ def parameter_vector(model: ArxModel, params: SisoLawParameters) -> np.ndarray:
 
 
 def check_model_for_law(model: ArxModel, params: SisoLawParameters) -> None:
-    """Raise ValueError if the law would divide by b_1 = 0 (the ``b_1`` entry of :data:`CHECKS`)."""
-    for check in violated_checks(params._checked_values(b_1=model.b[0])):
-        raise ValueError(f"b_1 = {model.b[0]!r}: expected {check.expected_range(PYTHON_NAMES)}")
+    """Raise ValueError if the law would divide by b_1 = 0 (the ``b[1]`` condition of :func:`parameter_check`)."""
+    parameter_check().raise_errors(params.law_values(b_1=model.b[0]))
 
 
 @functools.lru_cache(maxsize=None)

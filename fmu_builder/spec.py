@@ -21,22 +21,45 @@ detect (CasADi's generated C of a failing QP solver returns an error code, which
 would otherwise stop every function that calls it). Independent parts (one QP per
 joint) go in stages of their own: a failure leaves NaN in its own part only.
 
+A model without a solve stage has ``solve = ()``, and then ``update`` and ``output``
+take (x, u, p) only.
+
 ``u`` are the FMU inputs, ``p`` its parameters (Integer parameters are stored
 as doubles in ``p``), ``y`` its outputs. Every FMU variable names one slot of
-``u``, ``p`` or ``y``.
+``u``, ``p`` or ``y``. Its value reference is its position in ``variables``
+(:meth:`FmuSpec.value_reference`): the order of ``variables`` is part of the FMU's
+interface.
+
+When leaving initialization the FMU refuses parameters that are not finite, lie
+outside their [minimum, maximum] or violate the spec's :class:`ParameterCheck`;
+:meth:`FmuSpec.parameter_errors` gives the same verdicts, in the same words, from Python.
 """
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
+import numpy as np
 
 CAUSALITIES = ("parameter", "input", "output")
 TYPES = ("Real", "Integer")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?$")
+#: The default sample time T (s) of the controllers and plants: the 1 kHz target.
+SAMPLE_TIME = 1e-3
+
+
+class Sizes(NamedTuple):
+    """Lengths of the model's vectors."""
+
+    nx: int  #: state x
+    nu: int  #: inputs u
+    np: int  #: parameters p
+    ny: int  #: outputs y
 
 
 @dataclass(frozen=True)
@@ -88,6 +111,79 @@ class FmuVariable:
         if self.causality != "output" and not math.isfinite(self.start):
             raise ValueError(f"{self.name}: start = {self.start!r}, expected a finite number")
 
+    def value_error(self, value: float) -> str | None:
+        """What the FMU logs for a parameter ``value`` that is not finite or outside [minimum, maximum];
+        None for a valid one."""
+        return range_error(self.name, value, self.minimum, self.maximum)
+
+
+def range_error(name: str, value: float, minimum: float, maximum: float) -> str | None:
+    """The FMU's message for a parameter ``name = value`` that is not finite or outside [minimum, maximum]
+    (the texts of ``fmi2ExitInitializationMode``); None for a valid one."""
+    if not math.isfinite(value):
+        return f"parameter {name} = {value:g}: expected a finite number"
+    if not minimum <= value <= maximum:
+        return f"parameter {name} = {value:g} is outside [{minimum:g}, {maximum:g}]"
+    return None
+
+
+@dataclass(frozen=True)
+class ParameterCheck:
+    """Conditions that span several parameters (``rho_0 >= rho_inf``, ``b_1 != 0`` unless ...), evaluated
+    by the FMU when leaving initialization and by the Python classes whose values become its parameters.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``check(p) -> violated``: one entry per message, nonzero = violated.
+    messages : tuple of str
+        One per entry of ``violated``: the parameter, then what is expected (``"T: expected T > 0 (s)"``);
+        the FMU logs it as it stands.
+    names : tuple of str
+        The FMU parameter name of each entry of ``p``, in order.
+    """
+
+    function: ca.Function
+    messages: tuple[str, ...]
+    names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        _check_signature(self.function, [len(self.names)], [len(self.messages)], "parameter check")
+
+    @classmethod
+    def of(cls, name: str, names: Sequence[str], conditions: Sequence[tuple[Callable, str]]) -> "ParameterCheck":
+        """The check of ``conditions``, each ``(violated(P), message)``: ``violated`` takes the parameters by
+        name (CasADi SX) and is nonzero when the condition fails."""
+        p = ca.SX.sym("p", len(names))
+        P = dict(zip(names, ca.vertsplit(p)))
+        violated = [condition(P) for condition, _ in conditions]
+        return cls(ca.Function(name, [p], [ca.vertcat(*violated)]), tuple(message for _, message in conditions),
+                   tuple(names))
+
+    @classmethod
+    def combine(cls, name: str, names: Sequence[str], checks: Sequence["ParameterCheck"]) -> "ParameterCheck":
+        """One check on the parameters ``names`` made of ``checks``, each reading its own parameters from them."""
+        # SX parts stay SX (inlined), so that the check's C stays flat.
+        sym = ca.SX if all(check.function.is_a("SXFunction") for check in checks) else ca.MX
+        p = sym.sym("p", len(names))
+        slot = {n: i for i, n in enumerate(names)}
+        violated = [check.function(ca.vertcat(*[p[slot[n]] for n in check.names])) for check in checks]
+        return cls(ca.Function(name, [p], [ca.vertcat(*violated)]),
+                   tuple(m for check in checks for m in check.messages), tuple(names))
+
+    def errors(self, values: Mapping[str, float]) -> list[str]:
+        """The messages of the conditions that ``values`` (by name; every one of ``names``) violate."""
+        missing = [n for n in self.names if n not in values]
+        if missing:
+            raise ValueError(f"{self.function.name()}: no value for {missing}")
+        violated = np.asarray(self.function([float(values[n]) for n in self.names])).ravel()
+        return [message for flag, message in zip(violated, self.messages) if flag != 0.0]
+
+    def raise_errors(self, values: Mapping[str, float]) -> None:
+        """Raise ValueError with the first message of :meth:`errors`, if there is one."""
+        for message in self.errors(values):
+            raise ValueError(message)
+
 
 @dataclass(frozen=True)
 class FmuSpec:
@@ -107,27 +203,20 @@ class FmuSpec:
     exact_step : bool
         If True, ``fmi2DoStep`` accepts only h equal to the internal step (``step_size``,
         or the ``step_size_parameter``): a sampled controller.
-    feedthrough : bool
-        Whether outputs depend directly on inputs; must agree with the structure of
-        ``output`` (each output's own input dependencies go into ModelStructure).
     output_variability : str
         ``"continuous"`` (a sampled continuous-time model) or ``"discrete"`` (outputs
         change only at communication points: a discrete-time system).
     variables : tuple of FmuVariable
-        Every variable; each slot of u, p and y exactly once.
+        Every variable; each slot of u, p and y exactly once; the position is the value reference.
     documentation : str
         Extra HTML for ``documentation/index.html`` (the timing contract and so on).
     step_size_parameter : str or None
         Name of a Real parameter that sets the internal step at run time (a sampled
         controller's T); ``step_size`` is then its start value.
-    parameter_check : casadi.Function or None
-        ``check(p) -> violated`` (one entry per condition, nonzero = violated),
-        evaluated when leaving initialization, for conditions that span several
-        parameters (``rho_0 >= rho_inf``, ``b_1 != 0`` unless ...).
-    check_messages : tuple of str
-        One message per entry of ``violated``: what is wrong and what is expected.
+    check : ParameterCheck or None
+        The conditions spanning several parameters, on every parameter in slot order.
     solve : tuple of casadi.Function
-        The solve stages ``solve_k(x, u, p) -> s_k`` of the module docstring; none by default.
+        The solve stages ``solve_k(x, u, p) -> s_k`` of the module docstring; ``()``: none.
     warning_outputs : tuple of (str, str)
         (output name, message): the FMU logs the message as a warning at every internal
         step at which that output is nonzero (a controller's fallback, for instance).
@@ -141,12 +230,10 @@ class FmuSpec:
     step_size: float
     variables: tuple[FmuVariable, ...]
     exact_step: bool = False
-    feedthrough: bool = False
     output_variability: str = "continuous"
     documentation: str = ""
     step_size_parameter: str | None = None
-    parameter_check: ca.Function | None = None
-    check_messages: tuple[str, ...] = ()
+    check: ParameterCheck | None = None
     warning_outputs: tuple[tuple[str, str], ...] = ()
     solve: tuple[ca.Function, ...] = ()
 
@@ -157,19 +244,11 @@ class FmuSpec:
             raise ValueError(f"step_size = {self.step_size!r}: expected a positive number (s)")
         if self.output_variability not in ("continuous", "discrete"):
             raise ValueError(f"output_variability {self.output_variability!r}: expected 'continuous' or 'discrete'")
-        nx, nu, np_ = self.sizes()[:3]
-        if not isinstance(self.solve, tuple):
-            raise ValueError(f"{self.model_name}: solve = {self.solve!r}: expected a tuple of casadi.Function")
-        solution = [self.solution_size()] if self.solve else []
-        for stage in self.solve:
-            _check_signature(stage, [nx, nu, np_], [stage.size1_out(0)], "solve")
-        _check_signature(self.update, [nx, nu, np_] + solution, [nx], "update")
-        _check_signature(self.output, [nx, nu, np_] + solution, [self.output.size1_out(0)], "output")
-        _check_signature(self.initial, [np_], [nx], "initial")
-        if self.parameter_check is not None:
-            _check_signature(self.parameter_check, [np_], [len(self.check_messages)], "parameter_check")
-        elif self.check_messages:
-            raise ValueError(f"{self.model_name}: check_messages without a parameter_check")
+        self._check_functions()
+        self._check_variables()
+        if self.check is not None and self.check.names != self.parameter_names():
+            raise ValueError(f"{self.model_name}: the parameter check reads {self.check.names}, expected the "
+                             f"parameters in slot order {self.parameter_names()}")
         if self.step_size_parameter is not None:
             match = [v for v in self.variables if v.name == self.step_size_parameter]
             if len(match) != 1 or match[0].causality != "parameter" or match[0].type != "Real":
@@ -182,20 +261,43 @@ class FmuSpec:
         for name, _ in self.warning_outputs:
             if name not in outputs:
                 raise ValueError(f"{self.model_name}: warning output {name!r} is not an output of the FMU")
-        depends = any(self.output_dependencies())
-        if depends != self.feedthrough:
-            raise ValueError(f"{self.model_name}: feedthrough = {self.feedthrough}, but the output function "
-                             f"{'depends' if depends else 'does not depend'} on the inputs")
+
+    def _check_functions(self) -> None:
+        if not isinstance(self.solve, tuple):
+            raise ValueError(f"{self.model_name}: solve = {self.solve!r}: expected a tuple of casadi.Function")
+        sizes = self.sizes()
+        for stage in self.solve:
+            _check_signature(stage, [sizes.nx, sizes.nu, sizes.np], [stage.size1_out(0)], "solve")
+            if stage.size1_out(0) == 0:
+                raise ValueError(f"{self.model_name}: solve stage {stage.name()} has an empty result: "
+                                 "expected at least one value (leave the stage out)")
+        arguments = [sizes.nx, sizes.nu, sizes.np] + ([self.solution_size()] if self.solve else [])
+        _check_signature(self.update, arguments, [sizes.nx], "update")
+        _check_signature(self.output, arguments, [sizes.ny], "output")
+        _check_signature(self.initial, [sizes.np], [sizes.nx], "initial")
+
+    def _check_variables(self) -> None:
         names = [v.name for v in self.variables]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
             raise ValueError(f"{self.model_name}: duplicate variable names {duplicates}")
-        for causality, size in zip(CAUSALITIES, (np_, nu, self.sizes()[3])):
+        sizes = self.sizes()
+        for causality, size in zip(CAUSALITIES, (sizes.np, sizes.nu, sizes.ny)):
             slots = sorted(v.index for v in self.variables if v.causality == causality)
             if slots != list(range(size)):
                 raise ValueError(
                     f"{self.model_name}: the {causality} variables cover slots {slots}, expected 0..{size - 1}"
                 )
+
+    @property
+    def feedthrough(self) -> bool:
+        """Whether any output depends directly on an input (from the structure of ``output`` and ``solve``)."""
+        return any(self.output_dependencies())
+
+    @property
+    def check_messages(self) -> tuple[str, ...]:
+        """The messages of :meth:`checks`, one per condition."""
+        return self.checks()[1]
 
     def output_dependencies(self) -> list[list[int]]:
         """For each output slot, the input slots it depends on directly (structural, from ``output``
@@ -212,11 +314,42 @@ class FmuSpec:
         return [sorted(d) for d in deps]
 
     def checks(self) -> tuple[ca.Function, tuple[str, ...]]:
-        """The parameter check and its messages; a check that never fails when none is given."""
-        if self.parameter_check is not None:
-            return self.parameter_check, self.check_messages
-        p = ca.SX.sym("p", self.sizes()[2])
+        """The parameter check's function and messages; a check that never fails when there is none
+        (the C wrappers call one in every model)."""
+        if self.check is not None:
+            return self.check.function, self.check.messages
+        p = ca.SX.sym("p", self.sizes().np)
         return ca.Function("no_check", [p], [ca.SX(0.0)]), ("",)
+
+    def parameter_names(self) -> tuple[str, ...]:
+        """The parameters' names in slot order (the order of ``p``)."""
+        return tuple(v.name for v in sorted(self.parameters(), key=lambda v: v.index))
+
+    def parameters(self) -> tuple[FmuVariable, ...]:
+        """The parameter variables, in value-reference order."""
+        return tuple(v for v in self.variables if v.causality == "parameter")
+
+    def parameter_errors(self, values: Mapping[str, float]) -> list[str]:
+        """Every reason the FMU would refuse ``values`` (by parameter name; a missing one takes its start
+        value) when leaving initialization, in its words: each parameter that is not finite or lies
+        outside [minimum, maximum], in value-reference order, then each violated condition of ``check``
+        (evaluated only on finite values, as the FMU does)."""
+        by_name = {v.name: v for v in self.parameters()}
+        unknown = sorted(set(values) - set(by_name))
+        if unknown:
+            raise ValueError(f"{self.model_name}: no parameters {unknown}")
+        full = {name: float(values.get(name, v.start)) for name, v in by_name.items()}
+        errors = [e for e in (v.value_error(full[v.name]) for v in by_name.values()) if e is not None]
+        if self.check is not None and all(math.isfinite(value) for value in full.values()):
+            errors += self.check.errors(full)
+        return errors
+
+    def value_reference(self, name: str) -> int:
+        """The value reference of the variable ``name``: its position in ``variables``."""
+        for vr, v in enumerate(self.variables):
+            if v.name == name:
+                return vr
+        raise ValueError(f"{self.model_name}: no variable {name!r}")
 
     def warning_slots(self) -> list[tuple[int, str]]:
         """(slot in y, message) of each warning output."""
@@ -224,11 +357,12 @@ class FmuSpec:
         return [(slots[name], message) for name, message in self.warning_outputs]
 
     def solve_stages(self) -> tuple[ca.Function, ...]:
-        """The solve stages, or one with an empty result for a model without any."""
+        """The solve stages as the C wrappers table them: ``solve``, or for a model without any one
+        stage with an empty result (C has no empty arrays; ``solution_size()`` is 0, so it is never called)."""
         if self.solve:
             return self.solve
-        nx, nu, np_ = self.sizes()[:3]
-        symbols = [ca.SX.sym(name, n) for name, n in (("x", nx), ("u", nu), ("p", np_))]
+        sizes = self.sizes()
+        symbols = [ca.SX.sym(name, n) for name, n in (("x", sizes.nx), ("u", sizes.nu), ("p", sizes.np))]
         return (ca.Function("no_solve", symbols, [ca.SX(0, 1)]),)
 
     def solution(self, x, u, p):
@@ -244,7 +378,7 @@ class FmuSpec:
 
     def start_values(self, causality: str) -> list[float]:
         """Start values of the parameter or input slots, in slot order."""
-        values = [0.0] * self.sizes()[{"parameter": 2, "input": 1}[causality]]
+        values = [0.0] * {"parameter": self.sizes().np, "input": self.sizes().nu}[causality]
         for v in self.variables:
             if v.causality == causality:
                 values[v.index] = v.start
@@ -254,22 +388,22 @@ class FmuSpec:
         """Length of ``s``, the stages' results together (0: no solve stage)."""
         return sum(stage.size1_out(0) for stage in self.solve)
 
+    def _arguments(self, x, u, p) -> list:
+        """The arguments of ``update`` and ``output``: x, u, p and, with solve stages, their result."""
+        return [x, u, p] + ([self.solution(x, u, p)] if self.solve else [])
+
     def outputs(self, x, u, p):
         """``y`` at x, u, p (numeric or symbolic), through ``solve`` if there is one."""
-        if self.solve:
-            return self.output(x, u, p, self.solution(x, u, p))
-        return self.output(x, u, p)
+        return self.output(*self._arguments(x, u, p))
 
     def next_state(self, x, u, p):
         """``x_next`` of one internal step at x, u, p (numeric or symbolic), through ``solve``."""
-        if self.solve:
-            return self.update(x, u, p, self.solution(x, u, p))
-        return self.update(x, u, p)
+        return self.update(*self._arguments(x, u, p))
 
-    def sizes(self) -> tuple[int, int, int, int]:
-        """(nx, nu, np, ny)."""
-        return (self.update.size1_in(0), self.update.size1_in(1), self.update.size1_in(2),
-                self.output.size1_out(0))
+    def sizes(self) -> Sizes:
+        """(nx, nu, np, ny), by name or position."""
+        return Sizes(self.update.size1_in(0), self.update.size1_in(1), self.update.size1_in(2),
+                     self.output.size1_out(0))
 
 
 def _check_signature(function: ca.Function, inputs: list[int], outputs: list[int], role: str) -> None:

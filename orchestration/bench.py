@@ -37,7 +37,7 @@ from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode, exo_law_function
 from controller_fmu.exo_laws import fmu_parameters as exo_fmu_parameters
 from controller_fmu.exo_laws import initial_state, parameter_vector
-from controller_fmu.exo_mpc import EXO_MPC
+from controller_fmu.exo_mpc import default_mpc
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
@@ -268,12 +268,12 @@ def exo_mpc_bench_lines() -> list[str]:
     inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref_next, ddq_ref_next, run["q"], run["theta_m"]])
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
-             f"of the N = {EXO_MPC.horizon} run), M = {EXO_MPC.moves}, qrqp capped at {EXO_MPC.max_iter} iterations",
+             f"of the N = {default_mpc().horizon} run), M = {default_mpc().moves}, qrqp capped at {default_mpc().max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         for horizon in EXO_MPC_HORIZONS:
-            spec = exo_fmu_spec(mpc=dataclasses.replace(EXO_MPC, horizon=horizon))
+            spec = exo_fmu_spec(mpc=dataclasses.replace(default_mpc(), horizon=horizon))
             median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
             lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
     return lines

@@ -109,6 +109,8 @@ EQ29_B = (0.4906, 0.04723)
 #: The plant of Examples 1-2 (Eq. 29, read with all plus signs) in the convention of Eq. 1-2:
 #: a = (0.1903, 0.00906), b = (0.4906, 0.04723).
 EXAMPLE1_PLANT = arx_from_recursion(EQ29_A, EQ29_B)
+#: Sample time T of Examples 1-2 as printed (s): the default of the ARX plant FMU and of the SISO controller.
+EXAMPLE1_T = 5e-4
 
 
 def model_error(true: ArxModel, nominal: ArxModel) -> tuple[np.ndarray, np.ndarray]:

@@ -3,9 +3,10 @@
 The CasADi step is built once at the largest order, 4; coefficients above the
 chosen orders are masked to zero, so one binary serves every (na, nb).
 Sample time: the parameter ``T`` is the FMU's internal step (one ARX sample); a
-communication step of m T holds u for m samples. Its start value is 1 ms, the
-project's co-simulation step; Examples 1-2 set T = 0.5 ms, as printed. The
-coefficients start at the Example 1 plant (:data:`plant_fmu.arx.EXAMPLE1_PLANT`).
+communication step of m T holds u for m samples. Its start value is Examples 1-2's
+T = 0.5 ms as printed (:data:`plant_fmu.arx.EXAMPLE1_T`), the SISO controller's default,
+so that a default Example 1 system agrees on T. The coefficients start at the Example 1
+plant (:data:`plant_fmu.arx.EXAMPLE1_PLANT`).
 """
 
 from __future__ import annotations
@@ -14,12 +15,11 @@ import functools
 
 import casadi as ca
 
-from fmu_builder import FmuSpec, FmuVariable
+from fmu_builder import FmuSpec, FmuVariable, ParameterCheck
 
-from .arx import EXAMPLE1_PLANT, arx_step_function
+from .arx import EXAMPLE1_PLANT, EXAMPLE1_T, arx_step_function
 
 MAX_ORDER = 4
-SAMPLE_TIME = 1e-3  #: start value of the sample time T (s)
 
 
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
@@ -64,16 +64,16 @@ def arx_fmu_spec() -> FmuSpec:
                     "A(1) y_0 / B(1))", start=0.0),
         FmuVariable("T", "parameter", 2 + 2 * n + 1,
                     "sample time of the ARX model, the internal step: a communication step must be a whole "
-                    "multiple of it", unit="s", start=SAMPLE_TIME),
+                    "multiple of it", unit="s", start=EXAMPLE1_T),
         FmuVariable("u", "input", 0, "plant input u(k) in the unit of u, held over the sample", start=0.0),
         FmuVariable("y", "output", 0, "plant output y(k) = -sum a_i y(k-i) + sum b_j u(k-j) (Eq. 1), "
                     "in the unit of y"),
     ]
+    names = tuple(v.name for v in variables if v.causality == "parameter")
     return FmuSpec(
         model_name="ARXPlant",
         description="ARX plant y(k) = -sum a_i y(k-i) + sum b_j u(k-j), orders 1..4 (Zhang et al. 2025, Eq. 1-2)",
-        update=update, output=output, initial=initial, step_size=SAMPLE_TIME, step_size_parameter="T",
-        variables=tuple(variables), feedthrough=False, output_variability="discrete",
-        parameter_check=ca.Function("arx_check", [p], [p[2 + 2 * n + 1] <= 0]),
-        check_messages=("T: expected T > 0 (s)",),
+        update=update, output=output, initial=initial, step_size=EXAMPLE1_T, step_size_parameter="T",
+        variables=tuple(variables), output_variability="discrete",
+        check=ParameterCheck.of("arx_check", names, ((lambda P: P["T"] <= 0, "T: expected T > 0 (s)"),)),
     )

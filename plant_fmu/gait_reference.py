@@ -101,9 +101,13 @@ from importlib import resources
 import casadi as ca
 import numpy as np
 
+from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
+
 from .sea_parameters import JOINT_NAMES
 
 PARAMETER_NAMES = ("scale", "period", "ramp_time")
+#: The parameters of the GaitReference FMU, in slot order: those of the reference, then its sample time T.
+FMU_PARAMETERS = PARAMETER_NAMES + ("T",)
 DATA_FILE = "gait_schwartz2008_free.csv"
 MAX_HARMONICS = 24
 RESIDUAL_BOUND_DEG = 0.5
@@ -130,6 +134,8 @@ class GaitParameters:
         Number of harmonics n of the Fourier fit (-), 1 <= n <= 24. Fixed when
         a CasADi ``Function`` is built. Default 7, the smallest n whose RMS fit
         residual is below 0.5 deg for every joint (see the module docstring).
+
+    period and ramp_time are checked by the FMU's own :func:`parameter_check`.
     ramp_time : float
         Duration (s) of the start-up blend from rest, >= 0 (0: no blend).
         Default 1.2 s, one gait period (ASSUMED): with the other defaults the
@@ -150,16 +156,25 @@ class GaitParameters:
             if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
                 raise ValueError(f"{name} = {value!r}: expected a finite number")
             object.__setattr__(self, name, float(value))
-        if self.period <= 0.0:
-            raise ValueError(f"period = {self.period!r}: expected period > 0")
-        if self.ramp_time < 0.0:
-            raise ValueError(f"ramp_time = {self.ramp_time!r}: expected ramp_time >= 0")
+        parameter_check().raise_errors({"scale": self.scale, "period": self.period, "ramp_time": self.ramp_time,
+                                        "T": SAMPLE_TIME})
         h = self.harmonics
         if isinstance(h, bool) or not isinstance(h, numbers.Integral) or not 1 <= h <= MAX_HARMONICS:
             raise ValueError(
                 f"harmonics = {h!r}: expected an integer with 1 <= harmonics <= {MAX_HARMONICS}"
             )
         object.__setattr__(self, "harmonics", int(h))
+
+
+@functools.cache
+def parameter_check() -> ParameterCheck:
+    """The conditions on the GaitReference FMU's parameters (:data:`FMU_PARAMETERS`), which
+    :class:`GaitParameters` checks too."""
+    return ParameterCheck.of("gait_check", FMU_PARAMETERS, (
+        (lambda P: P["period"] <= 0, "period: expected period > 0 (s)"),
+        (lambda P: P["ramp_time"] < 0, "ramp_time: expected ramp_time >= 0 (s)"),
+        (lambda P: P["T"] <= 0, "T: expected T > 0 (s)"),
+    ))
 
 
 def parameter_vector(params: GaitParameters) -> np.ndarray:

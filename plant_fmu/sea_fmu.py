@@ -15,9 +15,8 @@ communication step (1 ms = 4 substeps).
 from __future__ import annotations
 
 import functools
-import re
 
-from fmu_builder import FmuSpec, FmuVariable
+from fmu_builder import FmuSpec, FmuVariable, ParameterCheck
 
 from .sea_model import (
     DT_SUB,
@@ -36,6 +35,8 @@ from .sea_parameters import (
     PARAMETER_RANGES,
     PARAMETER_UNITS,
     TRUE_PLANT,
+    fmi_name,
+    link_check,
     parameter_vector,
 )
 
@@ -45,11 +46,6 @@ _OUTPUT_MEANING = {
     "tau_s": "spring torque K (theta_m - q) + D (dtheta_m - dq)",
     "tau_m": "motor torque, link side: the current loop's response to tau_cmd",
 }
-
-
-def fmi_name(name: str) -> str:
-    """``K_1`` -> ``K[1]``: the model's indexed names in FMI structured form."""
-    return re.sub(r"_([0-9]+)$", r"[\1]", name)
 
 
 def _unit(unit: str) -> str:
@@ -81,5 +77,6 @@ def sea_fmu_spec() -> FmuSpec:
         description="Planar 3-joint SEA lower-limb exoskeleton leg driven by motor torque through current loops "
                     "(Zhang et al. 2025, Eq. 31-32)",
         update=sea_substep(), output=sea_output(), initial=sea_initial_state(), step_size=DT_SUB,
-        variables=tuple(variables), feedthrough=False,
+        variables=tuple(variables),
+        check=ParameterCheck.combine("sea_check", [fmi_name(name) for name in PARAMETER_NAMES], [link_check()]),
     )

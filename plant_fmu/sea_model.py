@@ -97,14 +97,14 @@ import functools
 import casadi as ca
 import numpy as np
 
+from fmu_builder.spec import SAMPLE_TIME
+
 from .sea_parameters import PARAMETER_NAMES, SeaParameters, parameter_vector
 
-#: Macro step of :func:`sea_step` (s).
-STEP_SIZE = 1e-3
-#: RK4 substeps per macro step.
+#: RK4 substeps per step of :func:`sea_step`, which is SAMPLE_TIME: the plant is sampled at 1 kHz.
 N_SUBSTEPS = 4
 #: Fixed internal substep (s).
-DT_SUB = STEP_SIZE / N_SUBSTEPS
+DT_SUB = SAMPLE_TIME / N_SUBSTEPS
 
 N_JOINTS = 3
 #: Drive states per model: the current-loop lag of each joint.

@@ -68,11 +68,15 @@ FMU builder can expose every entry as an FMU parameter.
 
 from __future__ import annotations
 
+import functools
 import math
+import re
 import sys
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+from fmu_builder.spec import ParameterCheck, range_error
 
 # --- the paper's Table 1 -------------------------------------------------------------------
 
@@ -116,15 +120,19 @@ _BASE_RANGE = {
 
 
 
+def fmi_name(name: str) -> str:
+    """``K_1`` -> ``K[1]``: the model's indexed names in FMI structured form, as the FMU names its parameters."""
+    return re.sub(r"_([0-9]+)$", r"[\1]", name)
+
+
 def _check(entry: str, base: str, v) -> float:
-    lower, upper, strict = _BASE_RANGE[base]
-    unit = _BASE_UNITS[base]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{entry} = {v!r}: expected a finite number ({unit})")
-    if (v <= lower if strict else v < lower) or v > upper:
-        low = f"{lower:g} {'<' if strict else '<='} "
-        high = f" <= {upper:g}" if math.isfinite(upper) else ""
-        raise ValueError(f"{entry} = {v!r}: expected {low}{entry}{high} ({unit})")
+    """``v`` as the entry ``entry`` of the parameter vector; ValueError with the FMU's message if the FMU
+    would refuse it (not finite, outside :data:`PARAMETER_RANGES`)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"parameter {fmi_name(entry)} = {v!r}: expected a finite number ({_BASE_UNITS[base]})")
+    error = range_error(fmi_name(entry), float(v), *PARAMETER_RANGES[entry])
+    if error is not None:
+        raise ValueError(error)
     return float(v)
 
 
@@ -201,13 +209,8 @@ class LinkParameters:
     g: float = 9.81
 
     def __post_init__(self) -> None:
-        _vector(self, "l", 2)
-        c = _vector(self, "c", 3)
-        for i in (0, 1):
-            if c[i] > self.l[i]:
-                raise ValueError(
-                    f"c_{i + 1} = {c[i]!r}: expected 0 <= c_{i + 1} <= l_{i + 1} = {self.l[i]!r} (m)"
-                )
+        l, c = _vector(self, "l", 2), _vector(self, "c", 3)
+        link_check().raise_errors({"l[1]": l[0], "l[2]": l[1], "c[1]": c[0], "c[2]": c[1]})
         _vector(self, "m", 3)
         _vector(self, "I", 3)
         _vector(self, "m_r", 2, first=2)
@@ -346,9 +349,6 @@ class SeaParameters:
             raise ValueError(f"coupling = {self.coupling!r}: expected True or False")
 
 
-#: The true plant: the dataclass defaults.
-TRUE_PLANT = SeaParameters()
-
 # --- flat parameter vector ------------------------------------------------------------------
 
 
@@ -414,6 +414,16 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     for n, b in ((n, _split_name(n)[0]) for n in PARAMETER_NAMES)
 }
 
+
+
+@functools.cache
+def link_check() -> ParameterCheck:
+    """The condition across entries, on the FMU's names: each centre of mass on its link, ``c_i <= l_i``
+    (thigh and shank). The SEAExoskeleton FMU checks it as :class:`LinkParameters` does."""
+    return ParameterCheck.of("sea_link_check", ("l[1]", "l[2]", "c[1]", "c[2]"), tuple(
+        (lambda P, i=i: P[f"c[{i}]"] > P[f"l[{i}]"], f"c[{i}]: expected c[{i}] <= l[{i}] (m)") for i in (1, 2)))
+
+
 #: Unit of each entry of :data:`PARAMETER_NAMES`.
 PARAMETER_UNITS: dict[str, str] = {n: _unit_and_description(n)[0] for n in PARAMETER_NAMES}
 #: Description of each entry of :data:`PARAMETER_NAMES`.
@@ -452,3 +462,7 @@ def parameter_vector(params: SeaParameters) -> np.ndarray:
         values[f"q_0_{i}"] = v
     values["coupling"] = 1.0 if params.coupling else 0.0
     return np.array([values[name] for name in PARAMETER_NAMES], dtype=float)
+
+
+#: The true plant: the dataclass defaults.
+TRUE_PLANT = SeaParameters()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from orchestration.paper.examples import PLANT
 
 @pytest.mark.parametrize("law", (Law.OSAC, Law.OSAC_PPC, Law.NGUYEN2017))
 def test_b1_zero_without_lambda_is_rejected(law):
-    with pytest.raises(ValueError, match="b_1 = 0"):
+    with pytest.raises(ValueError, match=re.escape("b[1]: expected b[1] != 0")):
         SisoController(ArxModel((-0.5,), (0.0, 1.0)), SisoLawParameters(law=law))
 
 
@@ -30,12 +31,10 @@ def test_b1_zero_with_lambda_is_defined_and_holds_the_control():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"law": Law.OSAC_PPC, "lam": 0.2}, "lam = 0.2: expected lam = 0 (only law 2, IMPROVED_OSAC_PPC, uses it)"),
+    ({"law": Law.OSAC_PPC, "lam": 0.2}, "lambda: expected lambda = 0 (only law 2, IMPROVED_OSAC_PPC, uses it)"),
     ({"law": 7}, "law = 7"),
 ])
 def test_settings_the_law_ignores_are_rejected(kwargs, message):
-    import re
-
     with pytest.raises(ValueError, match=re.escape(message)):
         SisoLawParameters(**kwargs)
 
@@ -62,14 +61,14 @@ def test_invalid_funnel_names_parameter_and_range(field, value, message):
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"q": 1000.0, "T": 1e-3}, "q = 1000.0: expected 0 < q*T < 1"),
-        ({"q": -5.0}, "q = -5.0: expected 0 < q*T < 1"),
-        ({"T": 0.0}, "T = 0.0: expected T > 0 (s)"),
-        ({"lam": -1.0, "law": Law.IMPROVED_OSAC_PPC}, "lam = -1.0: expected lam >= 0"),
-        ({"u_max": 0.0}, "u_max = 0.0: expected u_max > 0"),
+        ({"q": 1000.0, "T": 1e-3}, "ppc_q: expected 0 < ppc_q*T < 1"),
+        ({"q": -5.0}, "ppc_q: expected 0 < ppc_q*T < 1"),
+        ({"T": 0.0}, "T: expected T > 0 (s)"),
+        ({"lam": -1.0, "law": Law.IMPROVED_OSAC_PPC}, "lambda: expected lambda >= 0"),
+        ({"u_max": 0.0}, "u_max: expected u_max > 0"),
         ({"u_max": math.nan}, "u_max = nan: expected a number > 0"),
-        ({"shape_a": -1.0}, "shape_a = -1.0: expected shape_a > 0"),
-        ({"shape_b": 0.0}, "shape_b = 0.0: expected shape_b > 0"),
+        ({"shape_a": -1.0}, "shape_a: expected shape_a > 0"),
+        ({"shape_b": 0.0}, "shape_b: expected shape_b > 0"),
     ],
 )
 def test_invalid_law_parameters_name_parameter_and_range(kwargs, message):

@@ -241,9 +241,9 @@ def test_table1_is_accepted_as_the_nominal_model_and_refused_as_a_true_plant():
     """Identified values (a negative inertia, negative viscous coefficients) are the controller's to use;
     a true plant with them is refused, naming the parameter."""
     assert ExoControllerParameters(nominal=TABLE1).nominal.I[0] == -0.304
-    with pytest.raises(ValueError, match=r"^I_1 = -0.304: expected"):
+    with pytest.raises(ValueError, match=r"^parameter I\[1\] = -0.304 is outside"):
         LinkParameters(I=TABLE_1["J"])
-    with pytest.raises(ValueError, match=r"^b_q_1 = -3.2967: expected"):
+    with pytest.raises(ValueError, match=r"^parameter b_q\[1\] = -3.2967 is outside"):
         JointParameters(b_q=TABLE_1["f_v"])
     with pytest.raises(ValueError, match=r"^nominal N_2 = 0.0: expected N_2 > 0"):
         NominalModel(N=(100.0, 0.0, 80.0))

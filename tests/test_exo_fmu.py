@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import ExoControllerParameters, ExoMode, exo_law_function, fmu_parameters
 from controller_fmu import exo_mpc
-from controller_fmu.exo_mpc import EXO_MPC, ExoMpcController
+from controller_fmu.exo_mpc import ExoMpcController, default_mpc
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from fmu_builder import build_fmu
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
@@ -268,7 +268,7 @@ def test_mode_3_falls_back_joint_by_joint_like_python(tmp_path, capsys):
     """Built with qrqp capped at one iteration, mode 3 rejects some QPs: the native FMU falls back at the
     same joints and samples as the Python law (one joint's failed QP leaves the others' alone), logs each
     fallback, keeps the torque bounds, and gives the same torques."""
-    capped = dataclasses.replace(EXO_MPC, max_iter=1)
+    capped = dataclasses.replace(default_mpc(), max_iter=1)
     fmu = build_fmu(exo_fmu_spec(mpc=capped), tmp_path, tmp_path / "build")
     params = dataclasses.replace(TABLE2, mode=ExoMode.MPC_FF_PPC)
     controller = ExoMpcController(params, capped)

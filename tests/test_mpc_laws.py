@@ -101,8 +101,12 @@ def test_a_reported_solution_off_its_active_set_is_refused():
     assert float(accepted) == 0.0 and float(residual) > 1e-3
 
 
-@pytest.mark.parametrize("field, value", [("horizon", 0), ("weight_error", 0.0), ("weight_input", -1.0),
-                                          ("du_max", 0.0), ("max_iter", 0)])
-def test_bad_mpc_parameters_raise_naming_the_field(field, value):
-    with pytest.raises(ValueError, match=f"^{field} = "):
+@pytest.mark.parametrize("field, value, message", [
+    ("horizon", 0, "horizon = 0"), ("max_iter", 0, "max_iter = 0"),
+    # The FMU's conditions and messages, by the FMU's names.
+    ("weight_error", 0.0, "mpc_weight_error: expected mpc_weight_error > 0"),
+    ("weight_input", -1.0, "mpc_weight_input: expected mpc_weight_input >= 0"),
+    ("du_max", 0.0, "du_max: expected du_max > 0")])
+def test_bad_mpc_parameters_raise_naming_the_field(field, value, message):
+    with pytest.raises(ValueError, match=f"^{message}"):
         MpcParameters(**{field: value})

@@ -346,12 +346,12 @@ def test_a_refused_start_value_is_a_one_line_configuration_error(fmus, tmp_path,
 def test_example3_mpc_run_keeps_its_bounds_and_the_funnel(fmus):
     """The shipped mode-3 scenario (Table 2, 10 s): |tau| <= tau_max and |dtau| <= dtau_max at every
     sample, no QP rejected, and the error strictly inside the funnel at every sample of every joint."""
-    from controller_fmu.exo_mpc import EXO_MPC
+    from controller_fmu.exo_mpc import default_mpc
 
     scenario = example3(fmus, "example3_mpc_ff_ppc")
     records = simulate(scenario.system, scenario.options)
     tau = columns(records, "controller.tau")[:-1]
-    tau_max, rate = np.array(ExoControllerParameters().tau_max), np.array(EXO_MPC.dtau_max)
+    tau_max, rate = np.array(ExoControllerParameters().tau_max), np.array(default_mpc().dtau_max)
     # 1e-12 relative: the applied torque is clipped to the bounds, exact up to one subtraction.
     assert np.all(np.abs(tau) <= tau_max * (1 + 1e-12))
     # The first sample's torque is measured from tau_0 + tau_ff(0) (exo_mpc): its step is not checked here.

@@ -13,8 +13,8 @@ from numpy.testing import assert_allclose
 import plant_fmu.sea_model as sm
 from fmu_builder import build_fmu
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
-from plant_fmu.sea_fmu import fmi_name, sea_fmu_spec
-from plant_fmu.sea_parameters import PARAMETER_NAMES, TRUE_PLANT, parameter_vector
+from plant_fmu.sea_fmu import sea_fmu_spec
+from plant_fmu.sea_parameters import PARAMETER_NAMES, TRUE_PLANT, fmi_name, parameter_vector
 
 from fmu_slave import Slave, run_in_libcosim
 

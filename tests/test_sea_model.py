@@ -13,6 +13,7 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+from fmu_builder.spec import SAMPLE_TIME
 from plant_fmu import sea_model as sm
 from plant_fmu.sea_parameters import (
     PARAMETER_DESCRIPTIONS,
@@ -79,7 +80,7 @@ def gait_like_command(x0: np.ndarray, n: int) -> np.ndarray:
     leg moves at gait-like speeds (up to 3.4 rad/s at the hip) over hip -0.05..0.82 rad,
     knee -0.18..0.48 rad, ankle 0.08..0.24 rad (from q_0 = 0.2, 0.3, 0.1).
     """
-    t = np.arange(n) * sm.STEP_SIZE
+    t = np.arange(n) * SAMPLE_TIME
     amplitude = np.array([[30.0, 15.0], [-25.0, -12.0], [8.0, 4.0]])
     frequency = (1.0, 2.3)
     phase = np.array([[0.0, 1.0], [0.5, 2.0], [1.0, 0.3]])
@@ -295,7 +296,7 @@ def test_linearization_at_standing_equals_the_hand_built_model(coupling):
     assert_allclose(A_c, A_ref, rtol=0, atol=1e-9 * np.abs(A_ref).max())
     assert_allclose(B_c, B_ref, rtol=0, atol=1e-9 * np.abs(B_ref).max())
     # The 1 ms step against the exact zero-order-hold discretization of the hand-built model.
-    h = sm.STEP_SIZE
+    h = SAMPLE_TIME
     block = expm(np.block([[A_ref, B_ref], [np.zeros((3, 18))]]) * h)
     A_d, B_d, _ = sm.linearize(x0, x0[12:15], p)
     fastest = np.abs(np.linalg.eigvals(A_ref[:12, :12])).max()  # fastest mechanical mode (1/s)
@@ -350,7 +351,7 @@ def test_step_accuracy_against_tight_reference():
     for k in range(n):
         u = tau[k]
         sol = solve_ivp(lambda t, xx: np.asarray(f(xx, u, p)).ravel(),
-                        (k * sm.STEP_SIZE, (k + 1) * sm.STEP_SIZE), x,
+                        (k * SAMPLE_TIME, (k + 1) * SAMPLE_TIME), x,
                         method="DOP853", rtol=1e-10, atol=1e-12)
         assert sol.success, sol.message
         x = sol.y[:, -1]
@@ -386,8 +387,8 @@ def test_parameter_vector_layout():
     assert len(PARAMETER_NAMES) == len(set(PARAMETER_NAMES)) == P_TRUE.size == sm.N_PARAMETERS
     assert set(PARAMETER_UNITS) == set(PARAMETER_DESCRIPTIONS) == set(PARAMETER_NAMES)
     index = {name: i for i, name in enumerate(PARAMETER_NAMES)}
-    for name, value in (("l_1", 0.37), ("l_2", 0.36), ("m_1", 2.09), ("K_2", 1000.0), ("N_3", 100.0),
-                        ("b_m_1", 12.2408), ("D_3", 10.0), ("m_r_2", 0.0), ("T_c", 5e-4), ("coupling", 1.0), ("q_0_1", 0.0)):
+    for name, value in (("l_1", 0.37), ("l_2", 0.36), ("m_1", 2.09), (r"parameter K\[2\]", 1000.0), ("N_3", 100.0),
+                        ("b_m_1", 12.2408), ("D_3", 10.0), ("m_r_2", 0.0), ("T_c", 5e-4), ("coupling", 1.0), (r"parameter q_0\[1\]", 0.0)):
         # 0: the vector holds the dataclass values unchanged.
         assert_allclose(P_TRUE[index[name]], value, rtol=0, atol=0)
     assert PARAMETER_UNITS["K_1"] == "N.m/rad" and "hip" in PARAMETER_DESCRIPTIONS["K_1"]
@@ -405,8 +406,9 @@ def test_true_links_are_table_1_where_it_is_physical():
 @pytest.mark.parametrize(
     "make, message",
     [
-        (lambda: LinkParameters(I=TABLE_1["J"]), r"^I_1 = -0.304: expected 0 < I_1 \(kg.m2\)$"),
-        (lambda: JointParameters(b_m=TABLE_1["f_v"]), r"^b_m_1 = -3.2967: expected 0 <= b_m_1 \(N.m.s/rad\)$"),
+        # The FMU's messages, by the FMU's names.
+        (lambda: LinkParameters(I=TABLE_1["J"]), r"^parameter I\[1\] = -0.304 is outside \[2.22507e-308, inf\]$"),
+        (lambda: JointParameters(b_m=TABLE_1["f_v"]), r"^parameter b_m\[1\] = -3.2967 is outside \[0, inf\]$"),
     ],
 )
 def test_table_1_is_refused_as_a_true_plant(make, message):
@@ -418,19 +420,19 @@ def test_table_1_is_refused_as_a_true_plant(make, message):
 @pytest.mark.parametrize(
     "make, field",
     [
-        (lambda: JointParameters(K=(1000.0, -1.0, 272.25)), "K_2"),
-        (lambda: JointParameters(J_m=(0.0, 1.8e-5, 1.8e-5)), "J_m_1"),
-        (lambda: JointParameters(tau_cm=(1.0, 1.0, -0.1)), "tau_cm_3"),
-        (lambda: JointParameters(N=(120.0, math.nan, 80.0)), "N_2"),
-        (lambda: JointParameters(v_s=0.0), "v_s"),
-        (lambda: LinkParameters(c=(0.5, 0.15, 0.07)), "c_1"),
+        (lambda: JointParameters(K=(1000.0, -1.0, 272.25)), r"parameter K\[2\]"),
+        (lambda: JointParameters(J_m=(0.0, 1.8e-5, 1.8e-5)), r"parameter J_m\[1\]"),
+        (lambda: JointParameters(tau_cm=(1.0, 1.0, -0.1)), r"parameter tau_cm\[3\]"),
+        (lambda: JointParameters(N=(120.0, math.nan, 80.0)), r"parameter N\[2\]"),
+        (lambda: JointParameters(v_s=0.0), "parameter v_s"),
+        (lambda: LinkParameters(c=(0.5, 0.15, 0.07)), r"c\[1\]: expected c\[1\] <= l\[1\]"),
         (lambda: LinkParameters(m=(6.0, 2.79)), "m"),
-        (lambda: LinkParameters(I=(0.08, -0.03, 0.004)), "I_2"),
-        (lambda: LinkParameters(m_r=(1.0, -0.8)), "m_r_3"),
-        (lambda: LinkParameters(g=math.inf), "g"),
-        (lambda: DriveParameters(T_c=-5e-4), "T_c"),
-        (lambda: DriveParameters(T_c=0.0), "T_c"),
-        (lambda: SeaParameters(q_0=(4.0, 0.0, 0.0)), "q_0_1"),
+        (lambda: LinkParameters(I=(0.08, -0.03, 0.004)), r"parameter I\[2\]"),
+        (lambda: LinkParameters(m_r=(1.0, -0.8)), r"parameter m_r\[3\]"),
+        (lambda: LinkParameters(g=math.inf), "parameter g"),
+        (lambda: DriveParameters(T_c=-5e-4), "parameter T_c"),
+        (lambda: DriveParameters(T_c=0.0), "parameter T_c"),
+        (lambda: SeaParameters(q_0=(4.0, 0.0, 0.0)), r"parameter q_0\[1\]"),
         (lambda: SeaParameters(coupling=1), "coupling"),
         (lambda: SeaParameters(joints=None), "joints"),
         (lambda: sm.linearize(np.zeros(15), np.zeros(3), np.zeros(3)), "p"),

@@ -22,7 +22,7 @@ import numpy as np
 
 from controller_fmu.exo_laws import (DIAGNOSTICS, ExoControllerParameters, ExoMode, exo_law_function, fmu_parameters,
                                      initial_state, parameter_vector)
-from controller_fmu.exo_mpc import EXO_MPC, ExoMpcController, ExoMpcParameters
+from controller_fmu.exo_mpc import ExoMpcController, ExoMpcParameters
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import JOINT_NAMES, TRUE_PLANT, SeaParameters
@@ -63,7 +63,7 @@ class ExoRun:
 
 def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
                  gait: GaitParameters = GaitParameters(), leg: SeaParameters = TRUE_PLANT,
-                 mpc: ExoMpcParameters = EXO_MPC) -> ExoRun:
+                 mpc: ExoMpcParameters | None = None) -> ExoRun:
     """Run the controller ``params`` on the leg ``leg`` along ``gait`` for ``duration`` (s); mode 3
     with ``mpc``."""
     n = round(duration / params.T)
