@@ -41,6 +41,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from fmu_builder.spec import range_error
+
 
 @dataclass(frozen=True)
 class ArxModel:
@@ -63,8 +65,7 @@ class ArxModel:
             if len(values) < 1:
                 raise ValueError(f"{name}: expected at least one coefficient (order >= 1), got none")
             for i, v in enumerate(values, start=1):
-                if not math.isfinite(v):
-                    raise ValueError(f"{name}_{i} = {v!r}: expected a finite number")
+                _require_finite(f"{name}[{i}]", v)
             object.__setattr__(self, name, values)
 
     @property
@@ -82,6 +83,13 @@ class ArxModel:
         a = tuple(v + (da[i] if i < len(da) else 0.0) for i, v in enumerate(self.a))
         b = tuple(v + (db[j] if j < len(db) else 0.0) for j, v in enumerate(self.b))
         return ArxModel(a, b)
+
+
+def _require_finite(name: str, value: float) -> None:
+    """Raise ValueError with the FMUs' message (ARXPlant, PPCSisoController) if ``value`` is not finite."""
+    error = range_error(name, value, -math.inf, math.inf)
+    if error is not None:
+        raise ValueError(error)
 
 
 def arx_from_recursion(c_y: tuple[float, ...], c_u: tuple[float, ...]) -> ArxModel:
@@ -196,8 +204,7 @@ class ArxPlant:
     """
 
     def __init__(self, model: ArxModel, y0: float = 0.0) -> None:
-        if not math.isfinite(y0):
-            raise ValueError(f"y0 = {y0!r}: expected a finite number")
+        _require_finite("y_0", y0)  # the ARXPlant FMU's name
         self.model = model
         self._step = arx_step_function(model.na, model.nb)
         self._a = np.array(model.a)

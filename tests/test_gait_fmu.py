@@ -69,3 +69,21 @@ def test_pythonfmu_twin_gives_the_same_reference(gait_fmu, tmp_path):
     python = call_in_fresh_process(run_steps, twin, {}, outputs, None, 1e-3, 300)  # one load per process
     # 1e-11 absolute: C against CasADi's virtual machine; accelerations reach ~90 rad/s^2.
     assert_allclose(python, native, rtol=0, atol=1e-11)
+
+
+def test_parameter_errors_are_the_fmu_texts_and_the_python_ones():
+    """FmuSpec.parameter_errors: every refusal, in the words of fmi2ExitInitializationMode; GaitParameters
+    raises the same message for the same condition."""
+    spec = gait_fmu_spec()
+    assert spec.parameter_errors({}) == []
+    assert spec.parameter_errors({"period": 0.0, "T": -1.0}) == ["period: expected period > 0 (s)",
+                                                                 "T: expected T > 0 (s)"]
+    assert spec.parameter_errors({"scale": float("nan")}) == ["parameter scale = nan: expected a finite number"]
+    with pytest.raises(ValueError, match=r"^period: expected period > 0 \(s\)$"):
+        GaitParameters(period=0.0)
+
+
+def test_the_preview_step_is_the_parameter_T_the_last_value_reference():
+    spec = gait_fmu_spec()
+    assert spec.step_size_parameter == "T" and spec.value_reference("T") == len(spec.variables) - 1
+    assert [spec.value_reference(name) for name in ("scale", "period", "ramp_time", "q_ref[1]")] == [0, 1, 2, 3]

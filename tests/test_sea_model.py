@@ -387,8 +387,8 @@ def test_parameter_vector_layout():
     assert len(PARAMETER_NAMES) == len(set(PARAMETER_NAMES)) == P_TRUE.size == sm.N_PARAMETERS
     assert set(PARAMETER_UNITS) == set(PARAMETER_DESCRIPTIONS) == set(PARAMETER_NAMES)
     index = {name: i for i, name in enumerate(PARAMETER_NAMES)}
-    for name, value in (("l_1", 0.37), ("l_2", 0.36), ("m_1", 2.09), (r"parameter K\[2\]", 1000.0), ("N_3", 100.0),
-                        ("b_m_1", 12.2408), ("D_3", 10.0), ("m_r_2", 0.0), ("T_c", 5e-4), ("coupling", 1.0), (r"parameter q_0\[1\]", 0.0)):
+    for name, value in (("l_1", 0.37), ("l_2", 0.36), ("m_1", 2.09), ("K_2", 1000.0), ("N_3", 100.0),
+                        ("b_m_1", 12.2408), ("D_3", 10.0), ("m_r_2", 0.0), ("T_c", 5e-4), ("coupling", 1.0), ("q_0_1", 0.0)):
         # 0: the vector holds the dataclass values unchanged.
         assert_allclose(P_TRUE[index[name]], value, rtol=0, atol=0)
     assert PARAMETER_UNITS["K_1"] == "N.m/rad" and "hip" in PARAMETER_DESCRIPTIONS["K_1"]
