@@ -59,22 +59,21 @@ OUTPUTS = (("tau", "commanded joint torque tau(k) (direct feedthrough)", "N.m", 
 HOLD_OUTPUT = ("measurement_hold", "1 if an input was NaN or infinite: tau(k-1) was held")
 
 
-#: ``mpc`` of :func:`exo_fmu_spec` unless told otherwise: :func:`controller_fmu.exo_mpc.default_mpc`, built
-#: on first use.
-DEFAULT_MPC = "default"
-
-
-def exo_fmu_spec(params: ExoControllerParameters | None = None,
-                 mpc: exo_mpc.ExoMpcParameters | str | None = DEFAULT_MPC) -> FmuSpec:
+def exo_fmu_spec(params: ExoControllerParameters | None = None, mpc: exo_mpc.ExoMpcParameters | None = None,
+                 with_mode_3: bool = True) -> FmuSpec:
     """The FMU specification of ``PPCExoController``, with ``params`` (default
     :class:`~controller_fmu.exo_laws.ExoControllerParameters`; and ``mpc``'s tuning) as the start values
-    and mode 3 built with ``mpc``'s horizon, control horizon and iteration cap.
+    and mode 3 built with ``mpc``'s horizon, control horizon and iteration cap (default
+    :func:`~controller_fmu.exo_mpc.default_mpc`).
 
-    ``mpc = None`` leaves mode 3 out: modes 0-2 alone, in CasADi SX, which the loop analysis of
+    ``with_mode_3 = False`` leaves mode 3 out: modes 0-2 alone, in CasADi SX, which the loop analysis of
     :mod:`orchestration.paper.stability` differentiates (a QP solution has no derivatives in CasADi).
     """
-    return _exo_fmu_spec(ExoControllerParameters() if params is None else params,
-                         exo_mpc.default_mpc() if mpc == DEFAULT_MPC else mpc)
+    if not with_mode_3:
+        mpc = None
+    elif mpc is None:
+        mpc = exo_mpc.default_mpc()
+    return _exo_fmu_spec(ExoControllerParameters() if params is None else params, mpc)
 
 
 def _parameter_variables(params: ExoControllerParameters, mpc: exo_mpc.ExoMpcParameters | None) -> list[FmuVariable]:

@@ -270,7 +270,7 @@ def test_linearization_matches_the_generic_coupling():
     connections = [Connection("controller", f"tau[{i}]", "plant", f"tau_cmd[{i}]") for i in (1, 2, 3)] + \
                   [Connection("plant", f"{output}[{i}]", "controller", f"{name}[{i}]")
                    for output, name in MEASUREMENTS for i in (1, 2, 3)]
-    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec(mpc=None)}, connections,
+    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec(with_mode_3=False)}, connections,
                      {"plant": p_plant, "controller": parameter_vector(params)}, params.T)
     expected = linearization(numeric, x_op, e_op)
     got = linearization(system, x_op, e_op, p_plant, parameter_vector(params))

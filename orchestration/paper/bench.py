@@ -266,14 +266,15 @@ def exo_mpc_bench_lines() -> list[str]:
     run = simulate_exo(params)
     q_ref_next, dq_ref_next, ddq_ref_next = evaluate(GaitParameters(), run.t + params.T)
     inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref_next, ddq_ref_next, run["q"], run["theta_m"]])
+    tuning = default_mpc()
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
-             f"of the N = {default_mpc().horizon} run), M = {default_mpc().moves}, qrqp capped at {default_mpc().max_iter} iterations",
+             f"of the N = {tuning.horizon} run), M = {tuning.moves}, qrqp capped at {tuning.max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         for horizon in EXO_MPC_HORIZONS:
-            spec = exo_fmu_spec(mpc=dataclasses.replace(default_mpc(), horizon=horizon))
+            spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
             median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
             lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
     return lines

@@ -144,7 +144,7 @@ MEASUREMENTS = (("q", "q"), ("theta_m", "theta_m"))
 @functools.lru_cache(maxsize=None)
 def _exo_system(T: float) -> CoupledSystem:
     """The controller and the SEA leg coupled once, both parameter vectors left symbolic."""
-    plant, controller = sea_fmu_spec(), exo_fmu_spec(mpc=None)  # modes 0-2: the SX functions
+    plant, controller = sea_fmu_spec(), exo_fmu_spec(with_mode_3=False)  # modes 0-2: the SX functions
     connections = [Connection("controller", f"tau[{i + 1}]", "plant", f"tau_cmd[{i + 1}]") for i in range(N)] + \
                   [Connection("plant", f"{output}[{i + 1}]", "controller", f"{name}[{i + 1}]")
                    for output, name in MEASUREMENTS for i in range(N)]
