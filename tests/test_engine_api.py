@@ -177,3 +177,24 @@ def test_the_readme_python_example_runs(native_fmus, tmp_path):
     last_time, last_error = (float(v) for v in lines[1].split())
     assert last_time == pytest.approx(0.05)  # stopped after step 100 by the callback
     assert abs(last_error) < 0.05  # the step at 20 ms is tracked by 50 ms (Example 1 settles within 30 ms)
+
+
+def test_the_readme_fmu_example_builds_a_working_fmu(tmp_path):
+    """The README's 'Adding an FMU' example, as printed: its check speaks in Python as in the FMU,
+    and the FMU it builds is the first-order lag it claims (against the recursion in numpy)."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = readme[readme.index("## Adding an FMU"):]
+    start = section.index("```python\n") + len("```python\n")
+    code = section[start:section.index("\n```", start)]
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert printed.returncode == 0, printed.stderr
+    assert printed.stdout.strip() == "['T: expected T > 0 (s)']"
+    lag = o.Component("lag", tmp_path / "fmus" / "FirstOrderLag.fmu", {"a": 0.8})
+    inputs = np.zeros(2, dtype=[("time", "f8"), ("lag.u", "f8")])
+    inputs["time"], inputs["lag.u"] = [0.0, 0.005], [1.0, -2.0]
+    records = o.simulate(o.SystemStructure("lag", (lag,), ()), o.RunOptions(stop_time=0.01, record=("lag.x",)),
+                         inputs=inputs)
+    x = [0.0]
+    for k in range(10):
+        x.append(0.8 * x[-1] + 0.2 * (1.0 if k < 5 else -2.0))
+    assert_allclose(records["lag.x"], x, rtol=0, atol=1e-15)  # the same arithmetic in C and numpy
