@@ -37,8 +37,9 @@ def model_guid(spec: FmuSpec) -> str:
     for function in (spec.update, spec.output, spec.initial, spec.checks()[0], *spec.solve_stages()):
         digest.update(function.serialize().encode())
     for name in ("model_name", "description", "step_size", "exact_step", "feedthrough", "output_variability",
-                 "variables", "documentation", "step_size_parameter", "check_messages", "warning_outputs"):
+                 "variables", "documentation", "step_size_parameter", "warning_outputs"):
         digest.update(repr(getattr(spec, name)).encode())
+    digest.update(repr(spec.checks()[1]).encode())
     h = digest.hexdigest()
     return f"{{{h[:8]}-{h[8:12]}-{h[12:16]}-{h[16:20]}-{h[20:32]}}}"
 

@@ -2,7 +2,8 @@
 reproduces Examples 1-3, ``validate`` checks FMUs, ``export-c`` writes the controllers' C libraries,
 ``bench`` times the laws, the FMUs and the co-simulation.
 
-Exit codes: 0 on success, 1 on a failure (a one-line message on stderr), 2 on bad usage.
+Exit codes: 0 on success, 1 on a failure (a one-line message on stderr; a bug shows its traceback),
+2 on bad usage.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ def _paper(args: argparse.Namespace) -> int:
     from .paper.report import run_paper
 
     out_dir = Path(args.out)
-    results = run_paper(out_dir, Path(args.fmus))
+    results = run_paper(out_dir, Path(args.fmus), None if args.docs is None else Path(args.docs))
     for table in ("metrics.md", "claims_examples12.md", "stability.md", "mpc.md", "example3.md"):
         print((out_dir / table).read_text())
     print(f"{len(results)} runs of Examples 1-2 and the Example 3 scenarios; figures and tables written to {out_dir}/")
@@ -28,9 +29,14 @@ def _mpc(args: argparse.Namespace):
     from controller_fmu.mpc_laws import MpcParameters
     from controller_fmu.siso_fmu import FMU_MPC
 
+    from .errors import ConfigError
+
     horizon = FMU_MPC.horizon if args.mpc_horizon is None else args.mpc_horizon
     moves = min(FMU_MPC.moves, horizon) if args.mpc_moves is None else args.mpc_moves
-    return MpcParameters(horizon=horizon, moves=moves, max_iter=FMU_MPC.max_iter)
+    try:
+        return MpcParameters(horizon=horizon, moves=moves, max_iter=FMU_MPC.max_iter)
+    except ValueError as error:
+        raise ConfigError(f"--mpc-horizon {horizon}, --mpc-moves {moves}: {error}") from None
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -50,30 +56,19 @@ def _export_c(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import time
+    from .master import ProgressBar
+    from .runner import run_scenario
 
-    from .master import ProgressBar, RunError, simulate
-    from .results import write_results
-    from .scenario import read_scenario
-
-    scenario = read_scenario(Path(args.scenario), None if args.out is None else Path(args.out),
-                             None if args.fmus is None else Path(args.fmus))
-    start = time.perf_counter()
-    try:
-        records = simulate(scenario.system, scenario.options, ProgressBar(scenario.name))
-    except RunError as error:
-        write_results(scenario, error.results, time.perf_counter() - start, str(error))
-        raise RunError(f"{scenario.path}: the run stopped {error}; the results up to then are in "
-                       f"{scenario.output}/", error.results) from None
-    wall = time.perf_counter() - start
-    write_results(scenario, records, wall)
-    print((scenario.output / "metrics.md").read_text())
-    print(f"{len(records)} samples in {wall:.2f} s; results in {scenario.output}/")
+    run = run_scenario(args.scenario, args.out, args.fmus, on_step=ProgressBar(Path(args.scenario).stem))
+    print((run.folder / "metrics.md").read_text())
+    print(f"{len(run.records)} samples in {run.wall_time:.2f} s; results in {run.folder}/")
     return 0
 
 
 def _validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
+
+    from .errors import ConfigError
 
     failed = 0
     for fmu in args.fmus:
@@ -87,14 +82,19 @@ def _validate(args: argparse.Namespace) -> int:
             print(f"  {problem}")
         failed += bool(problems)
     if failed:
-        raise ValueError(f"{failed} of {len(args.fmus)} FMUs are not valid")
+        raise ConfigError(f"{failed} of {len(args.fmus)} FMUs are not valid")
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from .paper.bench import run_bench
+    from .paper.docs import BENCH_BLOCK, update_docs
 
-    print(run_bench(args.steps))
+    table = run_bench(args.steps)
+    print(table)
+    if args.docs is not None:
+        command = f"`ppc-cosim bench --steps {args.steps} --docs docs`"
+        update_docs(Path(args.docs), {BENCH_BLOCK: f"```text\n{table}\n```"}, command)
     return 0
 
 
@@ -112,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper = commands.add_parser("paper", help="reproduce Examples 1-3: figures and metrics tables")
     paper.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     paper.add_argument("--fmus", default="fmus", help="folder of the built FMUs (default: fmus)")
+    paper.add_argument("--docs", metavar="DIR", help="also fill the measured tables of the pages in DIR (docs)")
     paper.set_defaults(handler=_paper)
     build = commands.add_parser("build", help="build every FMU into fmus/ (native) and fmus/pythonfmu/ (twins)")
     build.add_argument("--out", default="fmus", help="output folder (default: fmus)")
@@ -132,20 +133,23 @@ def build_parser() -> argparse.ArgumentParser:
     export.set_defaults(handler=_export_c)
     bench = commands.add_parser("bench", help="microseconds per step of each law and each FMU")
     bench.add_argument("--steps", type=int, default=5000, help="steps timed per law (default: 5000)")
+    bench.add_argument("--docs", metavar="DIR", help="also fill the benchmark table of the pages in DIR (docs)")
     bench.set_defaults(handler=_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit code."""
+    """Entry point; returns the exit code. Bad input (:class:`~orchestration.errors.ConfigError`), a failed
+    run, a failed build and a file that cannot be written are one-line messages; anything else is a bug
+    and keeps its traceback."""
     from fmu_builder.build import BuildError
 
-    from .master import RunError
+    from .errors import ConfigError, RunError
 
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (ValueError, OSError, RunError, BuildError) as error:
+    except (ConfigError, OSError, RunError, BuildError) as error:
         print(f"ppc-cosim {args.command}: error: {error}", file=sys.stderr)
         return 1
 

@@ -241,9 +241,9 @@ def test_table1_is_accepted_as_the_nominal_model_and_refused_as_a_true_plant():
     """Identified values (a negative inertia, negative viscous coefficients) are the controller's to use;
     a true plant with them is refused, naming the parameter."""
     assert ExoControllerParameters(nominal=TABLE1).nominal.I[0] == -0.304
-    with pytest.raises(ValueError, match=r"^I_1 = -0.304: expected"):
+    with pytest.raises(ValueError, match=r"^parameter I\[1\] = -0.304 is outside"):
         LinkParameters(I=TABLE_1["J"])
-    with pytest.raises(ValueError, match=r"^b_q_1 = -3.2967: expected"):
+    with pytest.raises(ValueError, match=r"^parameter b_q\[1\] = -3.2967 is outside"):
         JointParameters(b_q=TABLE_1["f_v"])
     with pytest.raises(ValueError, match=r"^nominal N_2 = 0.0: expected N_2 > 0"):
         NominalModel(N=(100.0, 0.0, 80.0))
@@ -259,7 +259,8 @@ POINTS = operating_points()
 def test_linearization_matches_the_generic_coupling():
     """The cached symbolic loop equals the loop coupled with numbers (coupled_system.couple)."""
     from controller_fmu.exo_fmu import exo_fmu_spec
-    from orchestration.coupled_system import Connection, couple, linearization
+    from orchestration.paper.coupling import couple, linearization
+    from orchestration.system import Connection
     from orchestration.paper.stability import MEASUREMENTS
     from plant_fmu.sea_fmu import sea_fmu_spec
 
@@ -269,7 +270,7 @@ def test_linearization_matches_the_generic_coupling():
     connections = [Connection("controller", f"tau[{i}]", "plant", f"tau_cmd[{i}]") for i in (1, 2, 3)] + \
                   [Connection("plant", f"{output}[{i}]", "controller", f"{name}[{i}]")
                    for output, name in MEASUREMENTS for i in (1, 2, 3)]
-    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec(mpc=None)}, connections,
+    numeric = couple({"plant": sea_fmu_spec(), "controller": exo_fmu_spec(with_mode_3=False)}, connections,
                      {"plant": p_plant, "controller": parameter_vector(params)}, params.T)
     expected = linearization(numeric, x_op, e_op)
     got = linearization(system, x_op, e_op, p_plant, parameter_vector(params))

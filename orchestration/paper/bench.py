@@ -37,7 +37,7 @@ from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode, exo_law_function
 from controller_fmu.exo_laws import fmu_parameters as exo_fmu_parameters
 from controller_fmu.exo_laws import initial_state, parameter_vector
-from controller_fmu.exo_mpc import EXO_MPC
+from controller_fmu.exo_mpc import default_mpc
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
@@ -47,10 +47,10 @@ from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
-from .paper.closed_loop import simulate_siso
-from .paper.exo_example import simulate_exo
-from .fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
-from .paper.examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
+from ..fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
+from .closed_loop import simulate_siso
+from .exo_example import simulate_exo
+from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = 1e-3  #: s
 
@@ -91,7 +91,7 @@ def time_fmu_steps(fmu: Path, n_steps: int, parameters: dict[str, float] | None 
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from .master import set_start_values
+    from ..master import set_start_values
 
     description = read_model_description(str(fmu))
     input_refs = [v.valueReference for v in description.modelVariables if v.causality == "input"]
@@ -266,14 +266,15 @@ def exo_mpc_bench_lines() -> list[str]:
     run = simulate_exo(params)
     q_ref_next, dq_ref_next, ddq_ref_next = evaluate(GaitParameters(), run.t + params.T)
     inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref_next, ddq_ref_next, run["q"], run["theta_m"]])
+    tuning = default_mpc()
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
-             f"of the N = {EXO_MPC.horizon} run), M = {EXO_MPC.moves}, qrqp capped at {EXO_MPC.max_iter} iterations",
+             f"of the N = {tuning.horizon} run), M = {tuning.moves}, qrqp capped at {tuning.max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         for horizon in EXO_MPC_HORIZONS:
-            spec = exo_fmu_spec(mpc=dataclasses.replace(EXO_MPC, horizon=horizon))
+            spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
             median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
             lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
     return lines
@@ -286,7 +287,7 @@ NATIVE_REPEATS = 5  #: runs per engine with the native FMUs (one with the slow p
 def libcosim_folder(ssd: Path, fmu_dir: Path, work: Path) -> Path:
     """A folder holding the .ssd as ``SystemStructure.ssd`` (what libcosim reads), with absolute FMU
     paths into ``fmu_dir`` (libcosim resolves relative ones from its own folder)."""
-    from .system import read_ssd, rerooted, write_ssd
+    from ..system import read_ssd, rerooted, write_ssd
 
     folder = work / "libcosim"
     write_ssd(rerooted(read_ssd(ssd), fmu_dir), folder / "SystemStructure.ssd", absolute_sources=True)
@@ -301,9 +302,9 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
     scenario's 24 outputs at every step, libcosim records nothing. Our run time is taken
     between the first and the last step (a progress callback), libcosim's around its step call.
     """
-    from .master import simulate
-    from .paper.report import SCENARIO_DIR
-    from .scenario import read_scenario
+    from ..master import simulate
+    from .report import SCENARIO_DIR
+    from ..scenario import read_scenario
 
     scenario = read_scenario(SCENARIO_DIR / f"{COSIM_SCENARIO}.toml", work / "results", fmu_dir)
     n = scenario.options.steps()
