@@ -23,6 +23,8 @@ def arx_fmu(tmp_path_factory):
     return build_fmu(arx_fmu_spec(), out, out / "build")
 
 
+#: The FMU's default sample time (s): each doStep below is one internal step.
+T = arx_fmu_spec().step_size
 THIRD_ORDER = ArxModel(a=(-1.2, 0.5, -0.1), b=(0.8, 0.3))
 
 
@@ -48,7 +50,7 @@ def test_fmu_equals_python_plant(arx_fmu):
             # 1e-12: the same arithmetic in C and through CasADi's virtual machine.
             assert_allclose(slave.get("y"), plant.y, rtol=1e-12, atol=1e-12)
             slave.set("u", u_k)
-            slave.slave.doStep(k * 1e-3, 1e-3)
+            slave.slave.doStep(k * T, T)
             plant.step(u_k)
     finally:
         slave.close()
@@ -57,11 +59,11 @@ def test_fmu_equals_python_plant(arx_fmu):
 def test_do_step_before_initialization_is_an_error(arx_fmu):
     slave = Slave(arx_fmu)
     with pytest.raises(FMICallException):
-        slave.slave.doStep(0.0, 1e-3)
+        slave.slave.doStep(0.0, T)
     slave.close()
 
 
-@pytest.mark.parametrize("h", (0.5e-3, 1.5e-3, 0.0, -1e-3, math.nan, math.inf))
+@pytest.mark.parametrize("h", (0.5 * T, 1.5 * T, 0.0, -T, math.nan, math.inf))
 def test_step_not_a_whole_number_of_internal_steps_is_rejected(arx_fmu, h):
     slave = Slave(arx_fmu).start()
     with pytest.raises(FMICallException):
@@ -92,15 +94,15 @@ def test_refused_calls_enter_the_error_state_and_reset_recovers(arx_fmu):
     slave.start()
     slave.slave.terminate()
     with pytest.raises(FMICallException):
-        slave.slave.doStep(0.0, 1e-3)  # terminated
+        slave.slave.doStep(0.0, T)  # terminated
     slave.close()
 
 
-@pytest.mark.parametrize("t", (math.nan, math.inf, 0.4e-3))
+@pytest.mark.parametrize("t", (math.nan, math.inf, 0.4 * T))
 def test_wrong_or_non_finite_time_is_rejected(arx_fmu, t):
     slave = Slave(arx_fmu).start()
     with pytest.raises(FMICallException):
-        slave.slave.doStep(t, 1e-3)
+        slave.slave.doStep(t, T)
     slave.close()
 
 
@@ -110,9 +112,9 @@ def test_time_check_holds_late_in_a_long_run(arx_fmu):
     slave.slave.setupExperiment(startTime=1e6)
     slave.slave.enterInitializationMode()
     slave.slave.exitInitializationMode()
-    slave.slave.doStep(1e6, 1e-3)
+    slave.slave.doStep(1e6, T)
     with pytest.raises(FMICallException):
-        slave.slave.doStep(1e6 + 1e-3 + 0.4e-3, 1e-3)
+        slave.slave.doStep(1e6 + T + 0.4 * T, T)
     slave.close()
 
 
@@ -131,12 +133,12 @@ def test_two_instances_are_independent(arx_fmu):
     one.set("u", 1.0)
     two.set("u", -2.0)
     for k in range(5):
-        one.slave.doStep(k * 1e-3, 1e-3)
-    two.slave.doStep(0.0, 1e-3)
+        one.slave.doStep(k * T, T)
+    two.slave.doStep(0.0, T)
     alone = Slave(arx_fmu, "alone").start()
     alone.set("u", 1.0)
     for k in range(5):
-        alone.slave.doStep(k * 1e-3, 1e-3)
+        alone.slave.doStep(k * T, T)
     assert one.get("y") == alone.get("y")
     # From rest, y(1) = b_1 u(0) with the default b_1, Eq. 29's printed 0.4906 (the other terms are exact zeros).
     assert two.get("y") == 0.4906 * -2.0
@@ -149,7 +151,7 @@ def test_get_set_state_reproduces_the_continuation_bit_for_bit(arx_fmu):
     u = np.random.default_rng(5).normal(size=40)
     for k in range(20):
         slave.set("u", u[k])
-        slave.slave.doStep(k * 1e-3, 1e-3)
+        slave.slave.doStep(k * T, T)
     state = slave.slave.getFMUstate()
     serialized = slave.slave.serializeFMUstate(state)
 
@@ -157,7 +159,7 @@ def test_get_set_state_reproduces_the_continuation_bit_for_bit(arx_fmu):
         out = []
         for k in range(20, 40):
             slave.set("u", u[k])
-            slave.slave.doStep(k * 1e-3, 1e-3)
+            slave.slave.doStep(k * T, T)
             out.append(slave.get("y"))
         return out
 
@@ -176,10 +178,10 @@ def test_non_finite_input_is_an_error_and_leaves_the_state(arx_fmu, bad):
     slave, reference = Slave(arx_fmu).start(), Slave(arx_fmu, "reference").start()
     for s in (slave, reference):
         s.set("u", 1.0)
-        s.slave.doStep(0.0, 1e-3)
+        s.slave.doStep(0.0, T)
     slave.set("u", bad)
     with pytest.raises(FMICallException):
-        slave.slave.doStep(1e-3, 1e-3)
+        slave.slave.doStep(T, T)
     # The instance is in its error state (outputs still readable) and its state is unchanged.
     assert slave.get("y") == reference.get("y")
     for s in (slave, reference):
@@ -189,12 +191,12 @@ def test_non_finite_input_is_an_error_and_leaves_the_state(arx_fmu, bad):
 def test_runs_in_libcosim_with_the_same_outputs(arx_fmu):
     """libcosim (DNV, via libcosimpy), an independent engine, gives what fmpy gives."""
     u = np.random.default_rng(11).normal(size=30)
-    engine = [row[0] for row in run_in_libcosim(arx_fmu, {"u": u}, ["y"])]
+    engine = [row[0] for row in run_in_libcosim(arx_fmu, {"u": u}, ["y"], step=T)]
     slave = Slave(arx_fmu).start()
     ours = []
     for k, u_k in enumerate(u):
         slave.set("u", u_k)
-        slave.slave.doStep(k * 1e-3, 1e-3)
+        slave.slave.doStep(k * T, T)
         ours.append(slave.get("y"))
     slave.close()
     # 1e-12: the same binary; only the engine differs.
