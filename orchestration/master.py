@@ -196,14 +196,17 @@ def start_values(system: SystemStructure, options: RunOptions) -> dict[str, dict
 
 
 def _check_sample_times(system: SystemStructure, options: RunOptions, instances: list[_Instance]) -> None:
-    """Every component that declares the Real parameter ``T`` runs at the same T (s)."""
+    """Every component that declares the Real parameter ``T`` runs at the same T (s). A T that is not a
+    positive number is left to the component, which refuses it with its own range message."""
     values = start_values(system, options)
     sample_times = {}
     for inst in instances:
         variable = _variables(inst.description).get(SAMPLE_TIME_PARAMETER)
         if variable is None or variable.causality != "parameter" or variable.type != "Real":
             continue
-        sample_times[inst.name] = float(values[inst.name].get(SAMPLE_TIME_PARAMETER, variable.start))
+        value = float(values[inst.name].get(SAMPLE_TIME_PARAMETER, variable.start))
+        if value > 0 and math.isfinite(value):
+            sample_times[inst.name] = value
     if len(set(sample_times.values())) > 1:
         listed = ", ".join(f"{name}.{SAMPLE_TIME_PARAMETER} = {value!r} s" for name, value in sample_times.items())
         raise ConfigError(f"{options.origin}: the components disagree on the sample time ({listed}): "
@@ -252,16 +255,22 @@ def _wire_connections(system: SystemStructure, options: RunOptions, instances: l
         target.input_sources.append((index[connection.source], slot))
 
 
+def _real_variable(full_name: str, causality: str, instances: list[_Instance], index: dict[str, int],
+                   where: str) -> tuple[_Instance, str, object]:
+    """(instance, variable name, fmpy variable) of "component.variable", a Real of that causality."""
+    component, name = _split(full_name, where)
+    if component not in index:
+        raise ConfigError(f"{where} {full_name!r}: no component {component!r}")
+    instance = instances[index[component]]
+    variable = _variables(instance.description).get(name)
+    if variable is None or variable.causality != causality or variable.type != "Real":
+        raise ConfigError(f"{where} {full_name!r}: expected a Real {causality} of {component}")
+    return instance, name, variable
+
+
 def _wire_records(options: RunOptions, instances: list[_Instance], index: dict[str, int]) -> None:
-    origin = options.origin
     for full_name in options.record:
-        component, name = _split(full_name, f"{origin}: record:")
-        if component not in index:
-            raise ConfigError(f"{origin}: record: {full_name!r}: no component {component!r}")
-        instance = instances[index[component]]
-        variable = _variables(instance.description).get(name)
-        if variable is None or variable.causality != "output" or variable.type != "Real":
-            raise ConfigError(f"{origin}: record: {full_name!r}: expected a Real output of {component}")
+        instance, name, variable = _real_variable(full_name, "output", instances, index, f"{options.origin}: record:")
         if name not in instance.output_slots:
             instance.output_slots[name] = len(instance.output_refs)
             instance.output_refs.append(variable.valueReference)
@@ -287,13 +296,8 @@ def _wire_inputs(system: SystemStructure, options: RunOptions, instances: list[_
     for column in names:
         if column == "time":
             continue
-        component, name = _split(column, "inputs:")
-        if component not in index:
-            raise ConfigError(f"inputs: {column!r}: no component {component!r}")
-        instance = instances[index[component]]
-        variable = _variables(instance.description).get(name)
-        if variable is None or variable.causality != "input" or variable.type != "Real":
-            raise ConfigError(f"inputs: {column!r}: expected a Real input of {component}")
+        instance, name, variable = _real_variable(column, "input", instances, index, "inputs:")
+        component = instance.name
         if (component, name) in connected:
             raise ConfigError(f"inputs: {column!r}: the input is connected")
         if name in given[component]:

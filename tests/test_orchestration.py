@@ -246,7 +246,7 @@ def test_unknown_fmu_and_unknown_parameter_are_named(fmus, tmp_path, capsys):
 def test_an_fmu_error_mid_run_stops_and_keeps_the_results(fmus, tmp_path, capsys):
     """An ARX plant y(k) = 3 y(k-1) overflows: its own fmi2DoStep refuses the non-finite state (fmi2Error)."""
     components = (Component("plant", fmus / "ARXPlant.fmu", {"na": 1, "nb": 1, "a[1]": -3.0, "b[1]": 0.0,
-                                                               "y_0": 1.0}),
+                                                               "y_0": 1.0, "T": 1e-3}),
                   Component("controller", fmus / "PPCSisoController.fmu", {"T": 1e-3}))
     ssd = tmp_path / "overflow.ssd"
     write_ssd(SystemStructure("overflow", components, (Connection("plant", "y", "controller", "y"),)), ssd)
@@ -264,7 +264,7 @@ def test_an_fmu_error_mid_run_stops_and_keeps_the_results(fmus, tmp_path, capsys
 
 def test_a_failed_run_raises_with_the_rows_so_far(fmus):
     components = (Component("plant", fmus / "ARXPlant.fmu", {"na": 1, "nb": 1, "a[1]": -3.0, "b[1]": 0.0,
-                                                               "y_0": 1.0}),
+                                                               "y_0": 1.0, "T": 1e-3}),
                   Component("controller", fmus / "PPCSisoController.fmu", {"T": 1e-3}))
     system = SystemStructure("overflow", components, (Connection("plant", "y", "controller", "y"),))
     with pytest.raises(RunError) as error:
