@@ -16,7 +16,6 @@ import zipfile
 from pathlib import Path
 
 import fmpy
-import numpy as np
 
 from .codegen import (RUNTIME_FILES, copy_runtime, generate_model_functions, model_config_header, model_guid,
                       model_source_name)
@@ -24,7 +23,6 @@ from .model_description import documentation_page, model_description
 from .spec import FmuSpec
 
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
-STEP_BENCH = Path(__file__).with_name("step_bench.c")
 FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 
 
@@ -73,41 +71,6 @@ def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
                 info.compress_type = zipfile.ZIP_DEFLATED
                 archive.writestr(info, path.read_bytes())
     return fmu
-
-
-def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
-                        parameters: dict[int, float] | None = None,
-                        inputs: np.ndarray | None = None) -> tuple[float, float, float]:
-    """(median, max, 99.9th percentile) nanoseconds of one internal step of the generated C: the
-    runtime's outputs (the solve stages and output), then its update.
-
-    Compiles ``step_bench.c`` against the sources left in ``build_dir`` by
-    :func:`build_fmu` (-O2, as the FMU) and runs it for ``steps`` internal steps,
-    with the start values of the parameters except ``parameters`` (slot in p -> value),
-    and the start values of the inputs or, sample by sample and cyclically, the rows of
-    ``inputs`` (one row of nu values per sample).
-    """
-    sources = Path(build_dir) / model_name / "sources"
-    harness = Path(build_dir) / model_name / "step_bench"
-    model_source = sources / model_source_name(model_name)
-    compiler = os.environ.get("CC", "cc")
-    command = [compiler, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
-               f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
-               str(STEP_BENCH), "-lm"]
-    result = subprocess.run(command, capture_output=True, text=True, check=False)
-    if result.returncode != 0:
-        raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
-    overrides = [str(item) for slot, value in (parameters or {}).items() for item in (slot, repr(float(value)))]
-    input_file = "-"
-    if inputs is not None:
-        input_file = str(Path(build_dir) / model_name / "step_bench_inputs.txt")
-        np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
-    run = subprocess.run([str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
-                         check=False)
-    if run.returncode != 0:
-        raise RuntimeError(f"the step harness of {model_name} failed (exit status {run.returncode}): {run.stderr}")
-    median, maximum, p999, _ = run.stdout.split()
-    return float(median), float(maximum), float(p999)
 
 
 def source_file_names(model_name: str) -> list[str]:

@@ -1,7 +1,8 @@
 /*
  * The model runtime: the one evaluation protocol of a model built from CasADi functions, shared
  * by the FMU (fmi2_wrapper.c), the exported real-time library (<prefix>.c) and the timing
- * harness (step_bench.c). Hand-written; the model comes from the generated "model_config.h":
+ * harness of the benchmark (orchestration/paper/step_bench.c). Hand-written; the model comes from
+ * the generated "model_config.h":
  *
  *   MODEL_NX, MODEL_NU, MODEL_NP, MODEL_NY                 sizes
  *   MODEL_NS                                               length of the solve stages' results (0: none)

@@ -26,6 +26,7 @@ import dataclasses
 import os
 import platform
 import shutil
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -42,7 +43,8 @@ from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import FmuSpec, build_fmu
-from fmu_builder.build import time_generated_step
+from fmu_builder.build import BuildError
+from fmu_builder.codegen import RUNTIME_FILES, model_source_name
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
@@ -53,6 +55,44 @@ from .exo_example import simulate_exo
 from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = 1e-3  #: s
+
+#: The C harness that times one internal step of a model's generated C (compiled against its sources).
+STEP_BENCH = Path(__file__).with_name("step_bench.c")
+
+
+def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
+                        parameters: dict[int, float] | None = None,
+                        inputs: np.ndarray | None = None) -> tuple[float, float, float]:
+    """(median, max, 99.9th percentile) nanoseconds of one internal step of the generated C: the
+    runtime's outputs (the solve stages and output), then its update.
+
+    Compiles ``step_bench.c`` (beside this module) against the sources left in ``build_dir`` by
+    :func:`fmu_builder.build.build_fmu` (-O2, as the FMU) and runs it for ``steps`` internal steps,
+    with the start values of the parameters except ``parameters`` (slot in p -> value),
+    and the start values of the inputs or, sample by sample and cyclically, the rows of
+    ``inputs`` (one row of nu values per sample).
+    """
+    sources = Path(build_dir) / model_name / "sources"
+    harness = Path(build_dir) / model_name / "step_bench"
+    model_source = sources / model_source_name(model_name)
+    compiler = os.environ.get("CC", "cc")
+    command = [compiler, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
+               f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
+               str(STEP_BENCH), "-lm"]
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
+    overrides = [str(item) for slot, value in (parameters or {}).items() for item in (slot, repr(float(value)))]
+    input_file = "-"
+    if inputs is not None:
+        input_file = str(Path(build_dir) / model_name / "step_bench_inputs.txt")
+        np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
+    run = subprocess.run([str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
+                         check=False)
+    if run.returncode != 0:
+        raise RuntimeError(f"the step harness of {model_name} failed (exit status {run.returncode}): {run.stderr}")
+    median, maximum, p999, _ = run.stdout.split()
+    return float(median), float(maximum), float(p999)
 
 
 def time_law_steps(law: Law, n_steps: int = 5000) -> np.ndarray:
