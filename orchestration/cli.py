@@ -142,11 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code. Bad input (:class:`~orchestration.errors.ConfigError`), a failed
     run, a failed build and a file that cannot be written are one-line messages; anything else is a bug
     and keeps its traceback."""
+    args = build_parser().parse_args(argv)  # --help and bad usage end here, before anything heavy loads
     from fmu_builder.build import BuildError
 
     from .errors import ConfigError, RunError
 
-    args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
     except (ConfigError, OSError, RunError, BuildError) as error:

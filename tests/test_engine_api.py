@@ -44,6 +44,14 @@ def test_the_package_loads_its_names_on_first_use():
         o.simulat
 
 
+def test_help_loads_nothing_heavy():
+    """``ppc-cosim --help`` parses and exits before numpy, fmpy or CasADi are imported."""
+    code = ("import sys\nfrom orchestration.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numpy', 'fmpy', 'casadi') if m in sys.modules))")
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert printed.splitlines()[-1] == "[]"
+
+
 def test_run_scenario_in_one_call_from_a_fresh_interpreter(native_fmus, tmp_path):
     """``import orchestration as o; o.run_scenario(...)`` writes the results folder with the run's samples."""
     out = tmp_path / "run"
