@@ -170,7 +170,7 @@ def test_write_results_without_a_wall_time(native_fmus, tmp_path):
 
 
 def test_the_readme_python_example_runs(native_fmus, tmp_path):
-    """The README's Python quickstart, as printed, against the FMUs of this session (results in tmp_path)."""
+    """The README's Python quickstart, as printed, against the FMUs built for the tests (results in tmp_path)."""
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     section = readme[readme.index("## Python"):]
     start = section.index("```python\n") + len("```python\n")
