@@ -137,7 +137,7 @@ def _initial(sym, n_p: int, n_x: int) -> ca.Function:
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
 def _exo_fmu_spec(params: ExoControllerParameters, mpc: exo_mpc.ExoMpcParameters | None) -> FmuSpec:
     if mpc is None and params.mode == ExoMode.MPC_FF_PPC:
-        raise ValueError("mode = 3 (MPC_FF_PPC) as start value: the spec without the MPC (mpc=None) has no mode 3")
+        raise ValueError("mode = 3 (MPC_FF_PPC) as start value: the spec without mode 3 (with_mode_3=False) has none")
     sym = ca.SX if mpc is None else ca.MX
     parameters = _parameter_variables(params, mpc)
     x = sym.sym("x", STATE_SIZE if mpc is None else exo_mpc.mpc_state_size(mpc.moves))

@@ -7,7 +7,7 @@ fit returned, not physical quantities. So this model is not a
 :class:`plant_fmu.sea_parameters.SeaParameters` (whose checks refuse such values for a
 true plant): any finite number is accepted, except where Eq. 31 would divide by it.
 
-Reading of Table 1 (the choices are stated in the README's fidelity table)
+Reading of Table 1 (the choices are stated in the fidelity table (docs/fidelity.md))
 --------------------------------------------------------------------------
 * ``m_i`` are the link masses and ``m_i L_ci`` their first mass moments, so the centre of
   mass lies ``c_i = (m_i L_ci) / m_i`` from the proximal joint; ``L_1``, ``L_2`` are the

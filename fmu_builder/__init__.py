@@ -1,14 +1,27 @@
-"""Native FMI 2.0 co-simulation FMUs from CasADi functions: one mechanism for every FMU."""
+"""Native FMI 2.0 co-simulation FMUs from CasADi functions: one mechanism for every FMU.
 
-from .spec import SAMPLE_TIME, FmuSpec, FmuVariable, ParameterCheck, Sizes
+The names below load on first use: importing :mod:`fmu_builder.step_rule` or
+:mod:`fmu_builder.errors` (as the co-simulation engine does) loads neither CasADi nor fmpy.
+"""
 
-__all__ = ["SAMPLE_TIME", "FmuSpec", "FmuVariable", "ParameterCheck", "Sizes", "build_fmu"]
+from __future__ import annotations
+
+import importlib
+
+#: Public name -> the module that defines it.
+_HOMES = {"SAMPLE_TIME": "step_rule", "FmuSpec": "spec", "FmuVariable": "spec", "ParameterCheck": "spec",
+          "Sizes": "spec", "build_fmu": "build", "BuildError": "errors"}
+
+__all__ = sorted(_HOMES)
 
 
 def __getattr__(name: str):
-    # The builder imports fmpy: only those who build pay for it, not the models that import the spec.
-    if name == "build_fmu":
-        from .build import build_fmu
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_HOMES[name]}", __name__), name)
+    globals()[name] = value
+    return value
 
-        return build_fmu
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -20,14 +20,11 @@ import fmpy
 from .codegen import (RUNTIME_FILES, copy_runtime, generate_model_functions, model_config_header, model_guid,
                       model_source_name)
 from .model_description import documentation_page, model_description
+from .errors import BuildError
 from .spec import FmuSpec
 
 WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
 FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-
-
-class BuildError(RuntimeError):
-    """Compiling or packaging an FMU failed; the message holds the compiler's output."""
 
 
 def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
@@ -35,7 +32,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
 
     Raises
     ------
-    RuntimeError
+    BuildError
         If the C compiler fails (its output is in the message).
     """
     work = Path(build_dir) / spec.model_name

@@ -19,9 +19,9 @@
   read and write are two marked functions;
 * ``Makefile``: the library, the example, and a Cortex-M7 object of the core.
 
-Unlike the FMU, the library does not refuse a NaN or infinite input: the laws
-themselves hold their last control for it and set the output
-``measurement_hold``, which is what a real-time target needs.
+Unlike the FMU, the library does not refuse a NaN or infinite input: it leaves that to the
+model (the project's two controllers hold their last control and set the output
+``measurement_hold``, which is what a real-time target needs).
 """
 
 from __future__ import annotations

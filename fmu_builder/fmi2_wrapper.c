@@ -23,7 +23,8 @@
 
 /* fmpy's copy of fmi2Functions.h ignores FMI2_FUNCTION_PREFIX (its fmi2FullName adds none); rename
    the functions here as the standard's header does. Its declarations keep the plain names, so a
-   prefixed build is not checked against them; the plain build is. */
+   prefixed build is not checked against them (the plain build is), and every definition carries
+   FMI2_Export itself so that it is exported under either name. */
 #ifdef FMI2_FUNCTION_PREFIX
 #undef fmi2FullName
 #define WRAPPER_PASTE(a, b) a##b
@@ -239,10 +240,10 @@ static fmi2Status compute_outputs(Instance *inst, Function f) {
 
 /* ---------------------------------------------------------------- inquiry */
 
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-const char *fmi2GetVersion(void) { return fmi2Version; }
+FMI2_Export const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+FMI2_Export const char *fmi2GetVersion(void) { return fmi2Version; }
 
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
+FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories, const fmi2String categories[]) {
     Instance *inst = (Instance *)c;
     (void)nCategories;
     (void)categories;
@@ -253,7 +254,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
 
 /* --------------------------------------------------------------- lifecycle */
 
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Instance *inst;
@@ -287,13 +288,13 @@ refuse:
     return NULL;
 }
 
-void fmi2FreeInstance(fmi2Component c) {
+FMI2_Export void fmi2FreeInstance(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_FREE_INSTANCE)) return;
     release(inst, inst);
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     Instance *inst = (Instance *)c;
     (void)toleranceDefined;
@@ -307,7 +308,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     return fmi2OK;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_ENTER_INITIALIZATION_MODE)) return fmi2Error;
     inst->s.machine = STATE_INITIALIZATION;
@@ -315,7 +316,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     return fmi2OK;
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Instance *inst = (Instance *)c;
     ModelStatus status;
     int which = 0;
@@ -328,14 +329,14 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     return fmi2OK;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) {
+FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_TERMINATE)) return fmi2Error;
     inst->s.machine = STATE_TERMINATED;
     return fmi2OK;
 }
 
-fmi2Status fmi2Reset(fmi2Component c) {
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_RESET)) return fmi2Error;
     set_start_values(inst);
@@ -375,7 +376,7 @@ static fmi2Status write_variable(Instance *inst, Function f, fmi2ValueReference 
     return fmi2OK;
 }
 
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     Instance *inst = (Instance *)c;
     fmi2Status status = fmi2OK;
     size_t i;
@@ -387,7 +388,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     return status;
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
     Instance *inst = (Instance *)c;
     fmi2Status status = fmi2OK;
     size_t i;
@@ -399,7 +400,7 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     return status;
 }
 
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
     Instance *inst = (Instance *)c;
     size_t i;
     if (!allowed(inst, FN_SET_REAL)) return fmi2Error;
@@ -410,7 +411,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     return fmi2OK;
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
+FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
     Instance *inst = (Instance *)c;
     size_t i;
     if (!allowed(inst, FN_SET_INTEGER)) return fmi2Error;
@@ -430,19 +431,19 @@ static fmi2Status no_variables(Instance *inst, Function f, size_t nvr) {
     return error(inst, f, "this FMU has no variables of that type");
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
     (void)vr; (void)value;
     return no_variables((Instance *)c, FN_GET_BOOLEAN, nvr);
 }
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
+FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
     (void)vr; (void)value;
     return no_variables((Instance *)c, FN_GET_STRING, nvr);
 }
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
+FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
     (void)vr; (void)value;
     return no_variables((Instance *)c, FN_SET_BOOLEAN, nvr);
 }
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
+FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
     (void)vr; (void)value;
     return no_variables((Instance *)c, FN_SET_STRING, nvr);
 }
@@ -465,7 +466,7 @@ static void restore(Instance *inst, const Snapshot *snapshot) {
     inst->outputs_dirty = 1;
 }
 
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     Instance *inst = (Instance *)c;
     Snapshot *snapshot;
     if (!allowed(inst, FN_GET_FMU_STATE)) return fmi2Error;
@@ -479,7 +480,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_SET_FMU_STATE)) return fmi2Error;
     if (FMUstate == NULL) return error(inst, FN_SET_FMU_STATE, "FMUstate is NULL");
@@ -487,7 +488,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     return fmi2OK;
 }
 
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_FREE_FMU_STATE)) return fmi2Error;
     if (FMUstate != NULL && *FMUstate != NULL) {
@@ -497,7 +498,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     Instance *inst = (Instance *)c;
     (void)FMUstate;
     if (!allowed(inst, FN_SERIALIZED_FMU_STATE_SIZE)) return fmi2Error;
@@ -505,7 +506,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
     return fmi2OK;
 }
 
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte bytes[], size_t size) {
+FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte bytes[], size_t size) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, FN_SERIALIZE_FMU_STATE)) return fmi2Error;
     if (FMUstate == NULL || size < sizeof(Snapshot) + sizeof(MODEL_GUID))
@@ -515,7 +516,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     return fmi2OK;
 }
 
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *FMUstate) {
+FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *FMUstate) {
     Instance *inst = (Instance *)c;
     Snapshot *snapshot;
     if (!allowed(inst, FN_DESERIALIZE_FMU_STATE)) return fmi2Error;
@@ -539,26 +540,26 @@ static fmi2Status not_provided(fmi2Component c, Function f, const char *why) {
     return fmi2Error;
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
     (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
     return not_provided(c, FN_GET_DIRECTIONAL_DERIVATIVE, "not provided");
 }
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
     (void)vr; (void)nvr; (void)order; (void)value;
     return not_provided(c, FN_SET_REAL_INPUT_DERIVATIVES, "inputs are held (ZOH)");
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
     (void)vr; (void)nvr; (void)order; (void)value;
     return not_provided(c, FN_GET_REAL_OUTPUT_DERIVATIVES, "not provided");
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { return not_provided(c, FN_CANCEL_STEP, "doStep is synchronous"); }
+FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { return not_provided(c, FN_CANCEL_STEP, "doStep is synchronous"); }
 
 static fmi2Status no_status(fmi2Component c, Function f) {
     Instance *inst = (Instance *)c;
@@ -566,30 +567,30 @@ static fmi2Status no_status(fmi2Component c, Function f) {
     log_message(inst, fmi2Warning, f, "doStep is synchronous, no status");
     return fmi2Discard;
 }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
     (void)s; (void)value;
     return no_status(c, FN_GET_STATUS);
 }
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     (void)s; (void)value;
     return no_status(c, FN_GET_REAL_STATUS);
 }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
     (void)s; (void)value;
     return no_status(c, FN_GET_INTEGER_STATUS);
 }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     (void)s; (void)value;
     return no_status(c, FN_GET_BOOLEAN_STATUS);
 }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     (void)s; (void)value;
     return no_status(c, FN_GET_STRING_STATUS);
 }
 
 /* ------------------------------------------------------------------- step */
 
-fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     Instance *inst = (Instance *)c;
     fmi2Status status = fmi2OK;

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable
 
 
-from .build import BuildError
+from .errors import BuildError
 from .codegen import GENERATOR
 from .spec import FmuSpec
 

@@ -46,11 +46,11 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from .step_rule import SAMPLE_TIME
+
 CAUSALITIES = ("parameter", "input", "output")
 TYPES = ("Real", "Integer")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?$")
-#: The default sample time T (s) of the controllers and plants: the 1 kHz target.
-SAMPLE_TIME = 1e-3
 
 
 class Sizes(NamedTuple):
@@ -353,7 +353,7 @@ class FmuSpec:
 
     def solve_stages(self) -> tuple[ca.Function, ...]:
         """The solve stages as the C wrappers table them: ``solve``, or for a model without any one
-        stage with an empty result (C has no empty arrays; ``solution_size()`` is 0, so it is never called)."""
+        stage with an empty result (C has no empty arrays; ``solution_size()`` is 0: the runtime calls it and it writes nothing)."""
         if self.solve:
             return self.solve
         sizes = self.sizes()

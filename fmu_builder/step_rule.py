@@ -1,4 +1,4 @@
-"""The step-size rule: how many internal steps of size dt make a communication step h.
+"""The step-size rule: how many internal steps of size dt make a communication step h; the default sample time.
 
 The same rule as ``model_internal_steps`` of the C runtime (``model_runtime.c``), operation for
 operation, so that the native FMU, its pythonfmu twin and the Python tools accept the same steps.
@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+#: The default sample time (s): the 1 kHz of the paper's exoskeleton, every FMU's unless the paper prints another.
+SAMPLE_TIME = 1e-3
 #: Largest accepted |h/dt - n|, relative to n: room for h and dt rounded as decimals and for h summed
 #: from many steps, far below any real mismatch.
 STEP_TOLERANCE = 1e-9

@@ -88,12 +88,14 @@ def _validate(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from .paper.bench import run_bench
-    from .paper.docs import BENCH_BLOCK, update_docs
+    from .paper.docs import BENCH_BLOCK, check_docs, update_docs
 
+    if args.docs is not None:
+        check_docs(Path(args.docs), (BENCH_BLOCK,))  # before the timings, not after them
     table = run_bench(args.steps)
     print(table)
     if args.docs is not None:
-        command = f"`ppc-cosim bench --steps {args.steps} --docs docs`"
+        command = f"`ppc-cosim bench --steps {args.steps} --docs {args.docs}`"
         update_docs(Path(args.docs), {BENCH_BLOCK: f"```text\n{table}\n```"}, command)
     return 0
 
@@ -143,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     run, a failed build and a file that cannot be written are one-line messages; anything else is a bug
     and keeps its traceback."""
     args = build_parser().parse_args(argv)  # --help and bad usage end here, before anything heavy loads
-    from fmu_builder.build import BuildError
+    from fmu_builder.errors import BuildError
 
     from .errors import ConfigError, RunError
 

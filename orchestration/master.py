@@ -45,6 +45,8 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from fmu_builder.step_rule import SAMPLE_TIME, internal_steps
+
 from .errors import ConfigError, RunError
 from .system import SystemStructure
 
@@ -74,7 +76,7 @@ class RunOptions:
     """
 
     stop_time: float
-    step: float = 1e-3
+    step: float = SAMPLE_TIME
     start_time: float = 0.0
     algorithm: str = "gauss-seidel"
     record: tuple[str, ...] = ()
@@ -82,9 +84,13 @@ class RunOptions:
     origin: str = "run options"
 
     def steps(self) -> int:
-        """Number of macro steps; ValueError unless positive and whole."""
+        """Number of macro steps; ConfigError unless positive and whole."""
         if not (isinstance(self.step, (int, float)) and math.isfinite(self.step) and self.step > 0):
             raise ConfigError(f"step = {self.step!r}: expected a step > 0 (s)")
+        for name in ("start_time", "stop_time"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{name} = {value!r}: expected a finite number (s)")
         span = self.stop_time - self.start_time
         n = round(span / self.step)
         if n < 1 or abs(n * self.step - span) > 1e-9 * max(abs(span), self.step):
@@ -137,14 +143,20 @@ def _has_feedthrough(description) -> bool:
 
 
 def check_system(system: SystemStructure, options: RunOptions, inputs: np.ndarray | None = None) -> None:
-    """Check ``system`` with ``options`` (and ``inputs``, see :func:`simulate`) as :func:`simulate`
-    would, without loading any FMU: every modelDescription is read; names, causalities, types,
-    units, parameter values and sample times are checked. Raises :class:`ConfigError`."""
+    """Every check :func:`simulate` makes before loading an FMU, for ``system`` with ``options`` and
+    ``inputs``: the algorithm and the run's length; every modelDescription read; names,
+    causalities, types, units, parameter values, sample times and the step; an algebraic loop
+    under Gauss-Seidel. Raises :class:`ConfigError`."""
     _plan(system, options, inputs)
 
 
-def _plan(system: SystemStructure, options: RunOptions, inputs: np.ndarray | None) -> list[_Instance]:
-    """The instances of a run, wired: which outputs are read, which inputs are set from where."""
+def _plan(system: SystemStructure, options: RunOptions,
+          inputs: np.ndarray | None) -> tuple[list[_Instance], list[int]]:
+    """The instances of a run, wired (which outputs are read, which inputs are set from where), and the
+    Gauss-Seidel order of the feedthrough components (empty under Jacobi)."""
+    if options.algorithm not in ALGORITHMS:
+        raise ConfigError(f"algorithm = {options.algorithm!r}: expected one of {ALGORITHMS}")
+    options.steps()
     instances = _read_descriptions(system)
     index = {inst.name: k for k, inst in enumerate(instances)}
     _check_parameter_values(system, options, instances, index)
@@ -152,7 +164,8 @@ def _plan(system: SystemStructure, options: RunOptions, inputs: np.ndarray | Non
     _wire_connections(system, options, instances, index)
     _wire_records(options, instances, index)
     _wire_inputs(system, options, instances, index, inputs)
-    return instances
+    order = _gauss_seidel_order(instances, system) if options.algorithm == "gauss-seidel" else []
+    return instances, order
 
 
 def _read_descriptions(system: SystemStructure) -> list[_Instance]:
@@ -211,6 +224,14 @@ def _check_sample_times(system: SystemStructure, options: RunOptions, instances:
         listed = ", ".join(f"{name}.{SAMPLE_TIME_PARAMETER} = {value!r} s" for name, value in sample_times.items())
         raise ConfigError(f"{options.origin}: the components disagree on the sample time ({listed}): "
                           f"expected one {SAMPLE_TIME_PARAMETER} for all")
+    for inst in instances:
+        if inst.name not in sample_times:
+            continue
+        exact = not inst.description.coSimulation.canHandleVariableCommunicationStepSize
+        if internal_steps(options.step, sample_times[inst.name], exact) == 0:
+            rule = "equal to" if exact else "a whole number (>= 1) of"
+            raise ConfigError(f"{options.origin}: step = {options.step!r} s is not {rule} "
+                              f"{inst.name}.{SAMPLE_TIME_PARAMETER} = {sample_times[inst.name]!r} s")
 
 
 def _wire_connections(system: SystemStructure, options: RunOptions, instances: list[_Instance],
@@ -269,6 +290,9 @@ def _real_variable(full_name: str, causality: str, instances: list[_Instance], i
 
 
 def _wire_records(options: RunOptions, instances: list[_Instance], index: dict[str, int]) -> None:
+    repeated = sorted({name for name in options.record if options.record.count(name) > 1})
+    if repeated:
+        raise ConfigError(f"{options.origin}: record: {repeated[0]!r} repeats")
     for full_name in options.record:
         instance, name, variable = _real_variable(full_name, "output", instances, index, f"{options.origin}: record:")
         if name not in instance.output_slots:
@@ -315,12 +339,14 @@ def _check_parameter(variables: dict, component: str, name: str, value, where: s
     if variable.causality not in ("parameter", "input") or variable.variability == "constant":
         raise ConfigError(f"{where}: {name!r} has causality {variable.causality!r}: "
                          "expected a parameter or an unconnected input")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{where}: {name!r} = {value!r}: expected a finite number")
     if variable.type in ("Integer", "Boolean") and value != int(value):
         raise ConfigError(f"{where}: {name!r} is {variable.type}: expected a whole number, got {value!r}")
 
 
 def _gauss_seidel_order(instances: list[_Instance], system: SystemStructure) -> list[int]:
-    """Feedthrough components in dependency order; ValueError for an algebraic loop."""
+    """Feedthrough components in dependency order; ConfigError for an algebraic loop."""
     index = {inst.name: i for i, inst in enumerate(instances)}
     pending = [i for i, inst in enumerate(instances) if inst.feedthrough]
     needs = {i: {index[c.source] for c in system.connections
@@ -396,12 +422,16 @@ class _Calls:
              f"{inst.name}: fmi2SetReal of its inputs from arrays")]
 
 
+class _CallFailed(RuntimeError):
+    """An FMU call of the run returned fmi2Discard, fmi2Error or fmi2Fatal (a RunError for the caller)."""
+
+
 def _execute(program: list) -> None:
     """Run prepared calls; a status above fmi2Warning raises, naming the call."""
     for function, arguments, label in program:
         status = function(*arguments)
         if label is not None and status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
-            raise RuntimeError(f"{label} returned status {status}")
+            raise _CallFailed(f"{label} returned status {status}")
 
 
 #: ``on_step(done, total)`` after each macro step; returning False stops the run there.
@@ -422,11 +452,8 @@ def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback
     or when an FMU refuses its start values), :class:`RunError` when an FMU call fails (with
     the rows recorded before it).
     """
-    if options.algorithm not in ALGORITHMS:
-        raise ConfigError(f"algorithm = {options.algorithm!r}: expected one of {ALGORITHMS}")
+    instances, order = _plan(system, options, inputs)
     n = options.steps()
-    instances = _plan(system, options, inputs)
-    order = _gauss_seidel_order(instances, system) if options.algorithm == "gauss-seidel" else []
     values, offsets = _output_buffer(instances)
     recorded = np.array([offsets[c] + s for c, s in _record_layout(options, instances)], dtype=np.intp)
     external, external_offsets = _input_schedule(instances, inputs, options, n)
@@ -465,9 +492,7 @@ def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback
             if on_step is not None and on_step(k + 1, n) is False:
                 last = k + 1  # record the point reached, then stop
         failure = None
-    except ConfigError:
-        raise
-    except Exception as error:
+    except _CallFailed as error:  # anything else (a bug, an exception of on_step) keeps its traceback
         failed = True
         failure = f"at t = {t0 + k * h:.6g} s (step {k}): {error}"
     finally:

@@ -103,7 +103,7 @@ def read_scenario(path: Path, output: Path | None = None, fmu_dir: Path | None =
     if stop_time is None:
         raise ConfigError(f"{path}: stop_time: required (the .ssd has no DefaultExperiment stopTime)")
     stop_time = _number(path, "stop_time", stop_time)
-    step = _number(path, "step", data.get("step", 1e-3))
+    step = _number(path, "step", data.get("step", RunOptions.step))
     start_time = _number(path, "start_time", data.get("start_time", system.start_time or 0.0))
     if step <= 0:
         raise ConfigError(f"{path}: step = {step!r}: expected step > 0 (s)")
@@ -119,8 +119,8 @@ def read_scenario(path: Path, output: Path | None = None, fmu_dir: Path | None =
     if not isinstance(parameters, dict):
         raise ConfigError(f"{path}: parameters: expected a table of 'component.variable' = value")
     for key, value in parameters.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: parameters.{key} = {value!r}: expected a number")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{path}: parameters.{key} = {value!r}: expected a finite number")
     options = RunOptions(stop_time=stop_time, step=step, start_time=start_time, algorithm=algorithm,
                          record=tuple(record), parameters=dict(parameters), origin=str(path))
     try:

@@ -134,15 +134,14 @@ class GaitParameters:
         Number of harmonics n of the Fourier fit (-), 1 <= n <= 24. Fixed when
         a CasADi ``Function`` is built. Default 7, the smallest n whose RMS fit
         residual is below 0.5 deg for every joint (see the module docstring).
-
-    period and ramp_time are checked by the FMU's own :func:`parameter_check`.
     ramp_time : float
         Duration (s) of the start-up blend from rest, >= 0 (0: no blend).
         Default 1.2 s, one gait period (ASSUMED): with the other defaults the
         peak rates and accelerations during the blend stay below those of the
-        periodic gait (measured: ddq peaks 23, 65, 67 rad/s^2 in the blend
-        against 26, 65, 92 after it), and a whole number of periods keeps the
-        jerk continuous at its end too.
+        periodic gait (``test_the_blend_is_gentler_than_the_gait``), and a whole number of periods keeps the jerk
+        continuous at its end too.
+
+    ``period``, ``ramp_time`` and ``T`` are checked by the FMU's own :func:`parameter_check`.
     """
 
     scale: float = 1.0

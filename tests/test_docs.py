@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from orchestration.cli import main
+from orchestration.errors import ConfigError
 from orchestration.paper.docs import BENCH_BLOCK, BLOCK, PAPER_BLOCKS, block_names, fill_blocks, update_docs
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -32,8 +34,15 @@ def test_filling_replaces_only_the_named_blocks():
 
 def test_an_unknown_block_is_refused_naming_the_page(tmp_path):
     (tmp_path / "page.md").write_text("<!-- generated: metrcs.md -->\n<!-- end generated -->\n")
-    with pytest.raises(ValueError, match=r"page\.md: generated block 'metrcs\.md'"):
-        update_docs(tmp_path, {}, "`cmd`")
+    with pytest.raises(ConfigError, match=r"page\.md: generated block 'metrcs\.md'"):
+        update_docs(tmp_path, {"metrics.md": "| a |"}, "`cmd`")
+
+
+def test_a_folder_without_the_blocks_is_refused_before_the_run(tmp_path, capsys):
+    """``ppc-cosim bench --docs`` on a folder with no benchmark block stops at once (the bench takes minutes)."""
+    (tmp_path / "page.md").write_text("no blocks here\n")
+    assert main(["bench", "--steps", "1", "--docs", str(tmp_path)]) == 1
+    assert "no page with a generated block bench" in capsys.readouterr().err
 
 
 def test_the_readme_links_every_page():

@@ -206,3 +206,42 @@ def test_the_readme_fmu_example_builds_a_working_fmu(tmp_path):
     for k in range(10):
         x.append(0.8 * x[-1] + 0.2 * (1.0 if k < 5 else -2.0))
     assert_allclose(records["lag.x"], x, rtol=0, atol=1e-15)  # the same arithmetic in C and numpy
+
+
+def test_ppc_cosim_run_loads_no_casadi(native_fmus, tmp_path):
+    """The run command is the engine's: it co-simulates and writes results without CasADi."""
+    code = (f"import sys\nfrom orchestration.cli import main\n"
+            f"assert main(['run', {str(EXAMPLE1)!r}, '--fmus', {str(native_fmus)!r}, '--out', {str(tmp_path)!r}]) == 0\n"
+            "print('casadi' in sys.modules)")
+    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert printed.splitlines()[-1] == "False"
+
+
+def test_an_exception_of_on_step_is_not_a_run_error(native_fmus):
+    """A bug in the caller's callback keeps its own type and traceback; the FMUs are released all the same."""
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+
+    def broken(done, total):
+        raise ZeroDivisionError("the callback's own bug")
+
+    with pytest.raises(ZeroDivisionError, match="the callback's own bug"):
+        o.simulate(scenario.system, scenario.options, on_step=broken)
+    assert len(o.simulate(scenario.system, scenario.options)) == scenario.options.steps() + 1
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"step": 1e-3, "stop_time": 0.01}, r"step = 0\.001 s is not equal to controller\.T = 0\.0005 s"),
+    ({"record": ("plant.y", "plant.y")}, r"record: 'plant\.y' repeats"),
+    ({"stop_time": float("nan")}, r"stop_time = nan: expected a finite number"),
+    ({"algorithm": "newton"}, r"algorithm = 'newton'"),
+    ({"parameters": {"controller.kappa": float("inf")}}, r"'kappa' = inf: expected a finite number"),
+])
+def test_check_system_refuses_before_any_fmu_is_loaded(native_fmus, change, message):
+    import dataclasses
+
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+    options = dataclasses.replace(scenario.options, **change)
+    if "parameters" in change:
+        options = dataclasses.replace(options, parameters={**scenario.options.parameters, **change["parameters"]})
+    with pytest.raises(o.ConfigError, match=message):
+        o.check_system(scenario.system, options)

@@ -257,7 +257,7 @@ POINTS = operating_points()
 
 
 def test_linearization_matches_the_generic_coupling():
-    """The cached symbolic loop equals the loop coupled with numbers (coupled_system.couple)."""
+    """The cached symbolic loop equals the loop coupled with numbers (orchestration.paper.coupling.couple)."""
     from controller_fmu.exo_fmu import exo_fmu_spec
     from orchestration.paper.coupling import couple, linearization
     from orchestration.system import Connection

@@ -175,3 +175,14 @@ def test_bad_parameters_name_field_and_range(field, value, message):
     with pytest.raises(ValueError, match=field) as info:
         GaitParameters(**{field: value})
     assert message in str(info.value)
+
+
+def test_the_blend_is_gentler_than_the_gait():
+    """With the defaults, the start-up blend's peak rate and acceleration at every joint stay below the
+    periodic gait's over the next period (the reason for the default ramp_time)."""
+    params = GaitParameters()
+    blend = np.linspace(0.0, params.ramp_time, 20001)
+    gait = np.linspace(params.ramp_time, params.ramp_time + params.period, 20001)
+    for derivative in (1, 2):
+        peaks = [np.abs(evaluate(params, t)[derivative]).max(axis=0) for t in (blend, gait)]
+        assert np.all(peaks[0] < peaks[1]), (derivative, peaks)

@@ -122,7 +122,7 @@ def test_jacobi_delays_the_controller_by_one_sample(fmus):
 def test_funnel_fraction_is_measured_from_the_records(fmus, tmp_path):
     """Theorem 1 on the exoskeleton, checked from the recorded data (what the table reports).
 
-    It does not hold in our reconstruction (the README says why); the test checks that the
+    It does not hold in our reconstruction (docs/reproduction.md says why); the test checks that the
     reported fraction is the one the records give, sample by sample."""
     scenario = example3(fmus, "example3_pid_ff_ppc", output=tmp_path / "ppc")
     assert main(["run", str(scenario.path), "--out", str(tmp_path / "ppc"), "--fmus", str(fmus)]) == 0

@@ -3,7 +3,7 @@
 * SISO laws: each law through its CasADi ``Function`` on the Example 1 plant in
   closed loop (so the branches taken are those of a real run).
 * MPC-PPC (law 4 of the SISO controller), generated C alone, per control step
-  (the QP solve, outputs and update) along a 10 s closed loop, for N = 5, 10, 20.
+  (the QP solve, outputs and update) along a closed loop of Example 2, for N = 5, 10, 20.
 * Exoskeleton controller, mode 3 (MPC + FF + PPC), generated C alone, the three
   joints together, along a 10 s Example 3 run, for N = 5, 10, 20, 40.
 * Exoskeleton controller, per mode: the law's CasADi ``Function`` from Python,
@@ -42,9 +42,9 @@ from controller_fmu.exo_mpc import default_mpc
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
-from fmu_builder import FmuSpec, build_fmu
-from fmu_builder.build import BuildError
+from fmu_builder import SAMPLE_TIME, FmuSpec, build_fmu
 from fmu_builder.codegen import RUNTIME_FILES, model_source_name
+from fmu_builder.errors import BuildError
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from plant_fmu.arx import ArxPlant
 from plant_fmu.gait_reference import GaitParameters, evaluate
@@ -54,7 +54,7 @@ from .closed_loop import simulate_siso
 from .exo_example import simulate_exo
 from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
-COMMUNICATION_STEP = 1e-3  #: s
+COMMUNICATION_STEP = SAMPLE_TIME  #: s
 
 #: The C harness that times one internal step of a model's generated C (compiled against its sources).
 STEP_BENCH = Path(__file__).with_name("step_bench.c")
@@ -268,7 +268,7 @@ MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 def mpc_bench_lines() -> list[str]:
     """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over the
-    10 s closed loop."""
+    closed loop of :data:`MPC_BENCH_SECONDS`."""
     samples = round(MPC_BENCH_SECONDS / T)
     y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)

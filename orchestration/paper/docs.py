@@ -17,6 +17,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from ..errors import ConfigError
+
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[A-Za-z0-9_.]+) -->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
 
 #: The blocks ``ppc-cosim paper`` fills: tables of its results folder, by file name.
@@ -42,21 +44,34 @@ def fill_blocks(text: str, tables: dict[str, str], origin: str) -> str:
     return BLOCK.sub(replace, text)
 
 
-def update_docs(docs_dir: Path, tables: dict[str, str], origin: str) -> list[Path]:
-    """Fill the blocks of every page in ``docs_dir`` from ``tables``; returns the pages changed.
+def check_docs(docs_dir: Path, names: tuple[str, ...]) -> None:
+    """Refuse, before anything is run, a folder whose pages name a block that no command writes (a typo
+    would leave it stale) or that has none of the blocks ``names``.
 
     Raises
     ------
-    ValueError
-        If a page names a block that neither command writes (a typo would leave it stale).
+    ConfigError
+        Naming the page and the block, or the folder.
     """
     known = set(PAPER_BLOCKS) | {BENCH_BLOCK}
+    found = set()
+    for page in sorted(Path(docs_dir).glob("*.md")):
+        present = block_names(page.read_text(encoding="utf-8"))
+        unknown = sorted(set(present) - known)
+        if unknown:
+            raise ConfigError(f"{page}: generated block {unknown[0]!r}: expected one of {sorted(known)}")
+        found.update(present)
+    if not found & set(names):
+        raise ConfigError(f"{docs_dir}: no page with a generated block {' or '.join(names)}: expected the docs folder")
+
+
+def update_docs(docs_dir: Path, tables: dict[str, str], origin: str) -> list[Path]:
+    """Fill the blocks of every page in ``docs_dir`` from ``tables`` (after :func:`check_docs`); returns
+    the pages changed."""
+    check_docs(docs_dir, tuple(tables))
     changed = []
     for page in sorted(Path(docs_dir).glob("*.md")):
         text = page.read_text(encoding="utf-8")
-        unknown = sorted(set(block_names(text)) - known)
-        if unknown:
-            raise ValueError(f"{page}: generated block {unknown[0]!r}: expected one of {sorted(known)}")
         new = fill_blocks(text, tables, origin)
         if new != text:
             page.write_text(new, encoding="utf-8")

@@ -42,12 +42,11 @@ from controller_fmu.funnel import FunnelParameters
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import fmu_parameters
 from controller_fmu.siso_laws import Law, SisoLawParameters
-from plant_fmu.arx import EQ29_A, EQ29_B, EXAMPLE1_PLANT, ArxModel, arx_from_recursion, model_error
+from plant_fmu.arx import EQ29_A, EQ29_B, EXAMPLE1_PLANT, EXAMPLE1_T, ArxModel, arx_from_recursion, model_error
 
-from ..system import Connection
-from ..system import Component, SystemStructure, write_ssd
+from ..system import Component, Connection, SystemStructure, write_ssd
 
-T = 5e-4  #: sample time (s), as printed
+T = EXAMPLE1_T  #: sample time (s), as printed
 DURATION = 0.1  #: run length (s), ASSUMED (see the module docstring)
 STEP_AMPLITUDE = 1.0  #: step reference y_d (unit of y), ASSUMED
 SINE_PRINTED = 2e-5  #: angular frequency of the printed sine reference sin(2e-5 t) (rad/s)

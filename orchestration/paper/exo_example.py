@@ -23,14 +23,14 @@ import numpy as np
 from controller_fmu.exo_laws import (DIAGNOSTICS, ExoControllerParameters, ExoMode, exo_law_function, fmu_parameters,
                                      initial_state, parameter_vector)
 from controller_fmu.exo_mpc import ExoMpcController, ExoMpcParameters
+from fmu_builder import SAMPLE_TIME
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import JOINT_NAMES, TRUE_PLANT, SeaParameters
 from plant_fmu.sea_parameters import parameter_vector as plant_vector
 
-from ..system import Connection
 from ..metrics import tracking_metrics
-from ..system import Component, SystemStructure, write_ssd
+from ..system import Component, Connection, SystemStructure, write_ssd
 
 N = len(JOINT_NAMES)
 DURATION = 10.0  #: s
@@ -168,7 +168,7 @@ def example3_scenario_text(stem: str, mode: ExoMode, label: str) -> str:
     lines = [f"# Example 3 (Figures 11-14): {label}, Table 2 of the paper, on the SEA leg along the gait.",
              "# Written by orchestration.paper.exo_example.write_example3_scenarios.",
              f'title = "Example 3: {label}, Table 2"', f'system = "{EXAMPLE3_SYSTEM}"',
-             f"stop_time = {DURATION!r}", "step = 0.001", 'algorithm = "gauss-seidel"',
+             f"stop_time = {DURATION!r}", f"step = {SAMPLE_TIME!r}", 'algorithm = "gauss-seidel"',
              f'output = "results/{stem}"', "record = ["] + [f'    "{name}",' for name in record] + [
              "]", "", "[parameters]", f'"controller.mode" = {int(mode)}']
     for i, joint in enumerate(JOINT_NAMES, start=1):

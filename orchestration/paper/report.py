@@ -29,7 +29,7 @@ from ..results import write_results
 from ..scenario import read_scenario
 from .claims import claims_summary, claims_table, example3_claims, report_page
 from .closed_loop import SisoRun, perturbation_estimation_error, simulate_siso
-from .docs import PAPER_BLOCKS, update_docs
+from .docs import PAPER_BLOCKS, check_docs, update_docs
 from .example12_claims import example12_claims
 from .examples import (DURATION, EXAMPLE2_NOMINAL, EXAMPLE2_Q, GROUPS, MPC_RUNS, PLANT, T, PaperRun,
                        eq29_readings_table, law_parameters, mpc_run, paper_runs, step_reference, step_run_system)
@@ -143,6 +143,8 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus"), docs_dir: Path | None
     the shipped scenarios. With ``docs_dir``, the generated blocks of its pages are filled from
     the tables (:mod:`.docs`).
     """
+    if docs_dir is not None:
+        check_docs(docs_dir, PAPER_BLOCKS)  # before the runs, not after them
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [simulate_paper_run(run, fmu_dir) for run in paper_runs()]
     write_paper_figures(results, out_dir)
@@ -173,7 +175,7 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus"), docs_dir: Path | None
     (out_dir / "README.md").write_text(report_page(summary, figures), encoding="utf-8")
     if docs_dir is not None:
         update_docs(docs_dir, {name: (out_dir / name).read_text(encoding="utf-8") for name in PAPER_BLOCKS},
-                    "`ppc-cosim paper --docs docs`")
+                    f"`ppc-cosim paper --docs {docs_dir}`")
     return results
 
 
