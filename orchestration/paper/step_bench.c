@@ -19,6 +19,12 @@ static int compare(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
+/* Exits with `code` and says why on stderr. */
+static int fail(int code, const char *why) {
+    fprintf(stderr, "step_bench: %s\n", why);
+    return code;
+}
+
 static double now_ns(void) {
     struct timespec t;
     clock_gettime(CLOCK_MONOTONIC, &t);
@@ -32,31 +38,37 @@ int main(int argc, char **argv) {
     double *times = malloc((size_t)n * sizeof(double)), checksum = 0.0;
     double *rows = NULL;
     long n_rows = 0;
-    if (times == NULL || n < 1) return 1;
+    if (times == NULL || n < 1) return fail(1, "N must be a positive number of steps");
     model_set_start_values(&m);
     if (argc > 2 && strcmp(argv[2], "-") != 0) {
         FILE *file = fopen(argv[2], "r");
         double value;
         long count = 0, capacity = 1024;
-        if (file == NULL) return 3;
+        if (file == NULL) return fail(3, "the input file cannot be opened");
         rows = malloc((size_t)capacity * sizeof(double));
         while (rows != NULL && fscanf(file, "%lf", &value) == 1) {
             if (count == capacity) {
+                double *grown = realloc(rows, 2 * (size_t)capacity * sizeof(double));
+                if (grown == NULL) {
+                    free(rows);
+                    rows = NULL;
+                    break;
+                }
+                rows = grown;
                 capacity *= 2;
-                rows = realloc(rows, (size_t)capacity * sizeof(double));
-                if (rows == NULL) break;
             }
             rows[count++] = value;
         }
         fclose(file);
         n_rows = MODEL_NU > 0 ? count / MODEL_NU : 0;
-        if (rows == NULL || n_rows < 1) return 4;
+        if (rows == NULL || n_rows < 1) return fail(4, "the input file holds no row of MODEL_NU numbers");
     }
     for (i = 3; i + 1 < argc; i += 2) {
         long slot = atol(argv[i]);
-        if (slot < 0 || slot >= MODEL_NP) return 2;
+        if (slot < 0 || slot >= MODEL_NP) return fail(2, "a parameter slot is outside 0..MODEL_NP-1");
         m.p[slot] = atof(argv[i + 1]);
     }
+    if (model_check_parameters(&m, &which) != MODEL_OK) return fail(7, "the parameters are refused by the model's check");
     if (model_initial_state(&m, &which) != MODEL_OK) {
         fprintf(stderr, "the initial state failed or is not finite for these parameters\n");
         return 5;
