@@ -85,7 +85,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
+from fmu_builder.spec import ParameterCheck
+from fmu_builder.step_rule import SAMPLE_TIME
 from plant_fmu.sea_model import N_PARAMETERS, sea_inertia, sea_inverse_dynamics
 from plant_fmu.sea_parameters import JOINT_NAMES, PARAMETER_DESCRIPTIONS, PARAMETER_NAMES, PARAMETER_UNITS, fmi_name
 

@@ -70,7 +70,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
+from fmu_builder.spec import ParameterCheck
+from fmu_builder.step_rule import SAMPLE_TIME
 from plant_fmu.arx import ArxModel, shift_history
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_inertia

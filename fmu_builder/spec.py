@@ -46,8 +46,6 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from .step_rule import SAMPLE_TIME
-
 CAUSALITIES = ("parameter", "input", "output")
 TYPES = ("Real", "Integer")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?$")

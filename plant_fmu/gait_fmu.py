@@ -4,7 +4,7 @@ Outputs at the communication point t_k: ``q_ref[i]`` = q_ref(t_k), and
 ``q_ref_next[i]``, ``dq_ref_next[i]``, ``ddq_ref_next[i]`` at t_k + T, the
 values Eq. 24-36 need one sample ahead. ``T`` is a parameter, the sample time of
 the controller the reference feeds and the FMU's internal step (default
-:data:`fmu_builder.spec.SAMPLE_TIME`, 1 ms). Time is counted from the start of the
+:data:`fmu_builder.step_rule.SAMPLE_TIME`, 1 ms). Time is counted from the start of the
 run, ``t_k = k * T`` with k an integer sample counter kept as the state.
 """
 
@@ -16,7 +16,8 @@ import casadi as ca
 
 from fmu_builder import SAMPLE_TIME, FmuSpec, FmuVariable
 
-from .gait_reference import FMU_PARAMETERS, JOINT_NAMES, GaitParameters, gait_reference_function, parameter_check
+from .gait_reference import FMU_PARAMETERS, GaitParameters, gait_reference_function, parameter_check
+from .sea_parameters import JOINT_NAMES
 
 #: The outputs, each per joint: (name, unit, meaning).
 SIGNALS = (("q_ref", "rad", "reference angle at t_k"), ("q_ref_next", "rad", "reference angle at t_k + T"),

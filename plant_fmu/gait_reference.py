@@ -101,9 +101,8 @@ from importlib import resources
 import casadi as ca
 import numpy as np
 
-from fmu_builder.spec import SAMPLE_TIME, ParameterCheck
-
-from .sea_parameters import JOINT_NAMES
+from fmu_builder.spec import ParameterCheck
+from fmu_builder.step_rule import SAMPLE_TIME
 
 PARAMETER_NAMES = ("scale", "period", "ramp_time")
 #: The parameters of the GaitReference FMU, in slot order: those of the reference, then its sample time T.

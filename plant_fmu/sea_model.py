@@ -97,7 +97,7 @@ import functools
 import casadi as ca
 import numpy as np
 
-from fmu_builder.spec import SAMPLE_TIME
+from fmu_builder.step_rule import SAMPLE_TIME
 
 from .sea_parameters import PARAMETER_NAMES, SeaParameters, parameter_vector
 

@@ -13,7 +13,6 @@ import pytest
 from numpy.testing import assert_allclose
 
 from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
-from controller_fmu.siso_laws import Law
 from orchestration.cli import main
 from orchestration.system import Connection
 from orchestration.paper.exo_example import simulate_exo, write_example3_scenarios

@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from fmu_builder.spec import SAMPLE_TIME
+from fmu_builder.step_rule import SAMPLE_TIME
 from plant_fmu import sea_model as sm
 from plant_fmu.sea_parameters import (
     PARAMETER_DESCRIPTIONS,

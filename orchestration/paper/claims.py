@@ -118,7 +118,7 @@ def example3_claims(runs: dict, T: float) -> list[Claim]:
     better = [j for j in range(3) if rms["PID + FF + PPC"][j] < rms["PID + FF"][j]]
     claims.append(Claim(
         "Fig. 12-13", "PID + FF + PPC does not track better than PID + FF.",
-        f"RMS error PID + FF + PPC / PID + FF: "
+        "RMS error PID + FF + PPC / PID + FF: "
         + _per_joint([_ratio(rms["PID + FF + PPC"][j], rms["PID + FF"][j]) for j in range(3)]),
         "fails" if better else "holds"))
     claims.append(Claim(
