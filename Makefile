@@ -22,10 +22,11 @@ paper: $(STAMP)
 	$(BIN)/ppc-cosim paper
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/ppc-cosim bench
+	$(BIN)/python -m pytest -q -m slow
 
 # The measured tables of docs/, from fresh runs (the bench's figures depend on the machine and its load).
 docs: build

@@ -87,12 +87,15 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from .errors import ConfigError
     from .paper.bench import run_bench
     from .paper.docs import BENCH_BLOCK, check_docs, update_docs
 
     if args.docs is not None:
+        if args.quick:
+            raise ConfigError("--quick with --docs: the docs take the full form of the bench")
         check_docs(Path(args.docs), (BENCH_BLOCK,))  # before the timings, not after them
-    table = run_bench(args.steps)
+    table = run_bench(args.steps, args.quick)
     print(table)
     if args.docs is not None:
         command = f"`ppc-cosim bench --steps {args.steps} --docs {args.docs}`"
@@ -136,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="microseconds per step of each law and each FMU")
     bench.add_argument("--steps", type=int, default=5000, help="steps timed per law (default: 5000)")
     bench.add_argument("--docs", metavar="DIR", help="also fill the benchmark table of the pages in DIR (docs)")
+    bench.add_argument("--quick", action="store_true",
+                       help="the short form: one horizon per MPC, the native co-simulation once, no pythonfmu twins")
     bench.set_defaults(handler=_bench)
     return parser
 

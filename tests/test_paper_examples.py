@@ -12,7 +12,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from plant_fmu.arx import ArxPlant, rest_input
-from orchestration.paper.bench import EXO_MPC_HORIZONS, MPC_HORIZONS
+from orchestration.paper.bench import (EXO_MPC_HORIZONS, MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS,
+                                       QUICK_MPC_HORIZONS)
 from orchestration.cli import main
 from orchestration.paper.docs import BLOCK, PAPER_BLOCKS, block_names
 from orchestration.paper.claims import VERDICTS, claims_table
@@ -242,24 +243,47 @@ def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
                 assert row_labels(new) == row_labels(old), f"{page.name}: block {name} is stale: run make docs"
 
 
-def test_bench_prints_one_row_per_law(capsys):
-    assert main(["bench", "--steps", "20"]) == 0
+def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tuple[int, ...],
+                       cosim_kinds: tuple[str, ...]) -> None:
+    """The table's rows: one per law, per MPC horizon, per co-simulation engine; every time positive and
+    ordered (median <= 99.9th percentile <= maximum)."""
     laws = {"OSAC", "OSAC_PPC", "IMPROVED_OSAC_PPC", "NGUYEN2017"}
-    rows = [line.split() for line in capsys.readouterr().out.splitlines()]
+    rows = [line.split() for line in out.splitlines()]
     law_rows = {row[0]: row[1:] for row in rows if row and row[0] in laws}
     assert set(law_rows) == laws
     for figures in law_rows.values():
         assert len(figures) == 3 and all(float(v) > 0 for v in figures)
     start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
-    mpc_rows = rows[start:start + len(MPC_HORIZONS)]
-    assert [int(row[0]) for row in mpc_rows] == list(MPC_HORIZONS)
-    # median <= 99.9th percentile <= maximum; fallbacks counted over the 10 000 samples of the 10 s run.
+    mpc_rows = rows[start:start + len(mpc_horizons)]
+    assert [int(row[0]) for row in mpc_rows] == list(mpc_horizons)
+    # median <= 99.9th percentile <= maximum; fallbacks counted over the 10 000 samples of the run.
     assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= 10_000
                for row in mpc_rows)
     start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
-    exo_rows = rows[start:start + len(EXO_MPC_HORIZONS)]
-    assert [int(row[0]) for row in exo_rows] == list(EXO_MPC_HORIZONS)
+    exo_rows = rows[start:start + len(exo_horizons)]
+    assert [int(row[0]) for row in exo_rows] == list(exo_horizons)
     assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) for row in exo_rows)
+    cosim = [row for row in rows if row[:1] in (["native"], ["pythonfmu"])]
+    assert [row[0] for row in cosim] == [kind for kind in cosim_kinds for _ in range(3)]  # ours, libcosim, ratio
+    assert all(float(row[-1]) > 0 for row in cosim)
+
+
+def test_bench_in_its_short_form(capsys):
+    """What make test runs of the bench: every table, one horizon per MPC, the native co-simulation once."""
+    assert main(["bench", "--steps", "20", "--quick"]) == 0
+    _check_bench_table(capsys.readouterr().out, QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS, ("native",))
+
+
+@pytest.mark.slow
+def test_bench_in_its_full_form(capsys):
+    """The whole bench (make bench): every horizon, the twins' co-simulation too."""
+    assert main(["bench", "--steps", "20"]) == 0
+    _check_bench_table(capsys.readouterr().out, MPC_HORIZONS, EXO_MPC_HORIZONS, ("native", "pythonfmu"))
+
+
+def test_the_short_bench_cannot_fill_the_docs(capsys):
+    assert main(["bench", "--quick", "--docs", "docs"]) == 1
+    assert "the docs take the full form of the bench" in capsys.readouterr().err
 
 
 def test_plant_starts_at_rest_at_y0():

@@ -266,7 +266,7 @@ MPC_HORIZONS = (5, 10, 20)
 MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 
-def mpc_bench_lines() -> list[str]:
+def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS) -> list[str]:
     """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over the
     closed loop of :data:`MPC_BENCH_SECONDS`."""
     samples = round(MPC_BENCH_SECONDS / T)
@@ -279,7 +279,7 @@ def mpc_bench_lines() -> list[str]:
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
-        for horizon in MPC_HORIZONS:
+        for horizon in horizons:
             mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
                                 du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
             # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
@@ -296,7 +296,7 @@ def mpc_bench_lines() -> list[str]:
 EXO_MPC_HORIZONS = (5, 10, 20, 40)
 
 
-def exo_mpc_bench_lines() -> list[str]:
+def exo_mpc_bench_lines(horizons: tuple[int, ...] = EXO_MPC_HORIZONS) -> list[str]:
     """Generated C of mode 3 alone (three joints), per control step: median, 99.9th percentile and
     maximum over 10 s.
 
@@ -313,7 +313,7 @@ def exo_mpc_bench_lines() -> list[str]:
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
-        for horizon in EXO_MPC_HORIZONS:
+        for horizon in horizons:
             spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
             median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
             lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
@@ -371,9 +371,10 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
     return loaded - start, (time.perf_counter() - loaded) * n / (n - 1), n
 
 
-def cosim_bench_lines() -> list[str]:
-    """Example 3 (10 s, 1 ms) through our master and libcosim, native FMUs and pythonfmu twins."""
-    lines = [f"Co-simulation of {COSIM_SCENARIO} (3 FMUs, 10 s at 1 ms); native: median of {NATIVE_REPEATS} runs",
+def cosim_bench_lines(repeats: int = NATIVE_REPEATS, with_twins: bool = True) -> list[str]:
+    """Example 3 (10 s, 1 ms) through our master and libcosim, native FMUs (``repeats`` runs each) and,
+    ``with_twins``, the pythonfmu twins (one run each)."""
+    lines = [f"Co-simulation of {COSIM_SCENARIO} (3 FMUs, 10 s at 1 ms); native: median of {repeats} runs",
              f"{'FMUs':10s} {'master':22s} {'load_s':>8s} {'run_s':>8s} {'us_per_step':>12s} {'x_real_time':>12s}"]
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
@@ -381,13 +382,16 @@ def cosim_bench_lines() -> list[str]:
         for name in ("GaitReference", "PPCExoController", "SEAExoskeleton"):
             spec = NATIVE_FMUS[name]()
             build_fmu(spec, native, work / "build")
-            build_python_fmu(spec, twins, work / "build")
-        for label, fmus, repeats in (("native", native, NATIVE_REPEATS), ("pythonfmu", twins, 1)):
+            if with_twins:
+                build_python_fmu(spec, twins, work / "build")
+        kinds = [("native", native, repeats)] + ([("pythonfmu", twins, 1)] if with_twins else [])
+        for label, fmus, runs_per_engine in kinds:
             # Each run in a process of its own: the pythonfmu runtime loads a model once per process.
             # The median of the repeats, for the noise of a shared machine.
             runs = {}
             for engine in ("ours", "libcosim"):
-                samples = [call_in_fresh_process(time_cosimulation, engine, fmus, work / label) for _ in range(repeats)]
+                samples = [call_in_fresh_process(time_cosimulation, engine, fmus, work / label)
+                           for _ in range(runs_per_engine)]
                 runs[engine] = tuple(float(np.median([sample[j] for sample in samples])) for j in range(2)) + \
                     (samples[0][2],)
             for engine, master in (("ours", "ppc-cosim Gauss-Seidel"), ("libcosim", "libcosim (libcosimpy)")):
@@ -398,8 +402,13 @@ def cosim_bench_lines() -> list[str]:
     return lines
 
 
-def run_bench(n_steps: int = 5000) -> str:
-    """The benchmark table as text (also printed by the CLI)."""
+#: The short form (``quick``): one horizon per MPC, the native co-simulation once, no pythonfmu twins.
+QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS = (5,), (5,)
+
+
+def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
+    """The benchmark table as text (also printed by the CLI); ``quick``: its short form, the same
+    tables with fewer rows (:data:`QUICK_MPC_HORIZONS`, ...), for a check that the bench runs."""
     lines = [
         f"SISO law step from Python (CasADi Function call + shell), {n_steps} steps each",
         f"machine: {platform.machine()}, {_cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}",
@@ -411,11 +420,11 @@ def run_bench(n_steps: int = 5000) -> str:
     lines.append("")
     lines += exo_bench_lines(20 * n_steps)  # 100 000 steps at the default 5000
     lines.append("")
-    lines += mpc_bench_lines()
+    lines += mpc_bench_lines(QUICK_MPC_HORIZONS if quick else MPC_HORIZONS)
     lines.append("")
-    lines += exo_mpc_bench_lines()
+    lines += exo_mpc_bench_lines(QUICK_EXO_MPC_HORIZONS if quick else EXO_MPC_HORIZONS)
     lines.append("")
     lines += fmu_bench_lines(n_steps)
     lines.append("")
-    lines += cosim_bench_lines()
+    lines += cosim_bench_lines(1, with_twins=False) if quick else cosim_bench_lines()
     return "\n".join(lines)
