@@ -18,7 +18,7 @@ from controller_fmu import exo_mpc
 from controller_fmu.exo_mpc import ExoMpcController, default_mpc
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from fmu_builder import build_fmu
-from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
+from fmu_builder.python_build import call_in_fresh_process
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_initial_state, sea_step
 from plant_fmu.sea_parameters import TRUE_PLANT, parameter_vector as plant_vector
@@ -33,10 +33,8 @@ TABLE2 = ExoControllerParameters()
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    spec = exo_fmu_spec()
-    return build_fmu(spec, out, out / "build"), build_python_fmu(spec, out / "pythonfmu", out / "build")
+def fmus(builds):
+    return builds.native("PPCExoController"), builds.twin("PPCExoController")
 
 
 def gait_rows(n):
@@ -108,6 +106,7 @@ def test_both_validate_with_no_problem(fmus):
 
 
 @pytest.mark.parametrize("mode", list(ExoMode), ids=lambda m: m.name)
+@pytest.mark.plumbing
 def test_native_fmu_equals_the_python_law_on_the_sea_leg(fmus, mode):
     params = dataclasses.replace(TABLE2, mode=mode)
     expected = closed_loop_in_python(params, 400)
@@ -119,6 +118,7 @@ def test_native_fmu_equals_the_python_law_on_the_sea_leg(fmus, mode):
 
 
 @pytest.mark.parametrize("mode", [ExoMode.PID_FF_PPC, ExoMode.MPC_FF_PPC], ids=lambda m: m.name)
+@pytest.mark.plumbing
 def test_pythonfmu_twin_equals_the_python_law(fmus, mode):
     params = dataclasses.replace(TABLE2, mode=mode)
     expected = closed_loop_in_python(params, 150)
@@ -147,6 +147,7 @@ def _random_inputs(n, seed):
     return {f"{base}[{i}]": rng.normal(scale=0.05, size=n) for base in INPUT_BASES for i in JOINTS}
 
 
+@pytest.mark.plumbing
 def test_runs_in_libcosim_like_through_fmpy(fmus):
     inputs = _random_inputs(200, 4)
     outputs = ["tau[1]", "tau[2]", "tau[3]", "rho[1]", "e[3]"]
@@ -264,6 +265,7 @@ def test_documentation_lists_every_variable(fmus):
         assert f"<code>{v.name}</code>" in page, v.name
 
 
+@pytest.mark.plumbing
 def test_mode_3_falls_back_joint_by_joint_like_python(tmp_path, capsys):
     """Built with qrqp capped at one iteration, mode 3 rejects some QPs: the native FMU falls back at the
     same joints and samples as the Python law (one joint's failed QP leaves the others' alone), logs each

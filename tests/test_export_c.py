@@ -13,7 +13,6 @@ from numpy.testing import assert_allclose
 from controller_fmu.exo_fmu import exo_fmu_spec
 from controller_fmu.exo_laws import ExoMode
 from controller_fmu.siso_fmu import fmu_parameters, siso_fmu_spec
-from fmu_builder import build_fmu
 from fmu_builder.c_export import export_c_library
 from plant_fmu.arx import ArxPlant
 from plant_fmu.sea_model import sea_initial_state, sea_step
@@ -175,10 +174,10 @@ def test_example_loop_runs_at_the_sample_time(libraries, model):
 
 
 @pytest.mark.parametrize("model", list(LIBRARIES))
-def test_same_generated_c_as_the_fmu(libraries, model, tmp_path):
-    build_fmu(LIBRARIES[model][0](), tmp_path / "fmus", tmp_path / "build")
+@pytest.mark.plumbing
+def test_same_generated_c_as_the_fmu(libraries, model, builds):
     name = f"{model}_functions.c"
-    fmu_source = (tmp_path / "build" / model / "sources" / name).read_bytes()
+    fmu_source = (builds.native_build(model) / "sources" / name).read_bytes()
     assert (libraries[model] / name).read_bytes() == fmu_source
 
 
@@ -197,6 +196,7 @@ def _harness_arguments(law, params, nominal, mpc=None):
 
 @pytest.mark.parametrize("case", CASES + [MPC_CASE],
                          ids=[f"{c[0].name}-{i}" for i, c in enumerate(CASES)] + ["MPC_PPC"])
+@pytest.mark.plumbing
 def test_exported_library_equals_python_along_a_closed_loop(library, case):
     """The Python closed loop's inputs replayed into the C library give the Python outputs."""
     law, params, nominal, plant_model, y_ref = case
@@ -239,6 +239,7 @@ def test_core_cross_compiles_for_cortex_m7(libraries, model):
 
 
 @pytest.mark.parametrize("mode", list(ExoMode), ids=lambda m: m.name)
+@pytest.mark.plumbing
 def test_exported_exo_library_equals_python_on_the_sea_leg(libraries, mode):
     """The Python closed loop's inputs (gait, SEA leg) replayed into the C library give the Python outputs."""
     params = dataclasses.replace(TABLE2, mode=mode)

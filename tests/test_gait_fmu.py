@@ -9,7 +9,6 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
-from fmu_builder import build_fmu
 from plant_fmu.gait_fmu import gait_fmu_spec
 from plant_fmu.gait_reference import GaitParameters, evaluate
 
@@ -17,9 +16,8 @@ from fmu_slave import Slave, run_in_libcosim, run_steps
 
 
 @pytest.fixture(scope="module")
-def gait_fmu(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    return build_fmu(gait_fmu_spec(), out, out / "build")
+def gait_fmu(builds):
+    return builds.native("GaitReference")
 
 
 def test_validates_with_no_problem(gait_fmu):
@@ -51,6 +49,7 @@ def test_bad_parameter_is_refused_at_initialization(gait_fmu, name, value):
     slave.close()
 
 
+@pytest.mark.plumbing
 def test_libcosim_gives_the_fmpy_outputs(gait_fmu):
     outputs = ["q_ref[1]", "q_ref_next[2]", "ddq_ref_next[3]"]
     engine = np.array(run_in_libcosim(gait_fmu, {}, outputs, steps=500))
@@ -59,10 +58,11 @@ def test_libcosim_gives_the_fmpy_outputs(gait_fmu):
     assert_allclose(engine, ours, rtol=0, atol=1e-12)
 
 
-def test_pythonfmu_twin_gives_the_same_reference(gait_fmu, tmp_path):
-    from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
+@pytest.mark.plumbing
+def test_pythonfmu_twin_gives_the_same_reference(gait_fmu, builds):
+    from fmu_builder.python_build import call_in_fresh_process
 
-    twin = build_python_fmu(gait_fmu_spec(), tmp_path / "pythonfmu", tmp_path / "build")
+    twin = builds.twin("GaitReference")
     assert validate_fmu(str(twin)) == []
     outputs = ["q_ref[1]", "q_ref_next[2]", "dq_ref_next[3]", "ddq_ref_next[1]"]
     native = run_steps(gait_fmu, {}, outputs, steps=300)

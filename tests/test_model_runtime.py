@@ -11,14 +11,12 @@ import pytest
 from fmpy import read_model_description
 from numpy.testing import assert_array_equal
 
-from controller_fmu.siso_fmu import siso_fmu_spec
-from fmu_builder import build_fmu
 from fmu_builder.step_rule import internal_steps
-from plant_fmu.arx_fmu import arx_fmu_spec
 
 from fmu_slave import run_steps
 
-MODELS = {"ARXPlant": arx_fmu_spec, "PPCSisoController": siso_fmu_spec}
+#: The models whose sources are linked together here.
+MODELS = ("ARXPlant", "PPCSisoController")
 
 STEP_RULE_MAIN = r"""
 #include <stdio.h>
@@ -36,10 +34,9 @@ int main(void) {
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
+def fmus(builds):
     """model name -> (FMU file, its build folder with sources/)."""
-    out = tmp_path_factory.mktemp("runtime")
-    return {name: (build_fmu(make_spec(), out, out / "build"), out / "build" / name) for name, make_spec in MODELS.items()}
+    return {name: (builds.native(name), builds.native_build(name)) for name in MODELS}
 
 
 def _step_rule_cases():
@@ -61,6 +58,7 @@ def _step_rule_cases():
     return cases
 
 
+@pytest.mark.plumbing
 def test_the_c_and_python_step_rules_agree(fmus, tmp_path):
     sources = fmus["ARXPlant"][1] / "sources"
     (tmp_path / "rule.c").write_text(STEP_RULE_MAIN)
@@ -135,6 +133,7 @@ def _run_prefixed(library, fmu, inputs, outputs, step):
     return np.array(rows)
 
 
+@pytest.mark.plumbing
 def test_two_source_fmus_with_prefixes_link_into_one_binary(fmus, tmp_path):
     """Each FMU's SourceFiles compiled with FMI2_FUNCTION_PREFIX=<model>_ and linked together (no symbol
     hidden, so any shared one fails the link): each model runs as its own packaged FMU does."""

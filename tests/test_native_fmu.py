@@ -10,7 +10,6 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
-from fmu_builder import build_fmu
 from plant_fmu.arx import ArxModel, ArxPlant
 from plant_fmu.arx_fmu import arx_fmu_spec
 
@@ -18,9 +17,8 @@ from fmu_slave import Slave, run_in_libcosim
 
 
 @pytest.fixture(scope="module")
-def arx_fmu(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    return build_fmu(arx_fmu_spec(), out, out / "build")
+def arx_fmu(builds):
+    return builds.native("ARXPlant")
 
 
 #: The FMU's default sample time (s): each doStep below is one internal step.
@@ -40,6 +38,7 @@ def test_validates_with_no_problem(arx_fmu):
     assert validate_fmu(str(arx_fmu)) == []
 
 
+@pytest.mark.plumbing
 def test_fmu_equals_python_plant(arx_fmu):
     """Native FMU == the CasADi step from Python, orders chosen by parameter (na=3, nb=2), at rest at y_0."""
     slave = Slave(arx_fmu, parameters=third_order_parameters()).start()
@@ -188,6 +187,7 @@ def test_non_finite_input_is_an_error_and_leaves_the_state(arx_fmu, bad):
         s.close()
 
 
+@pytest.mark.plumbing
 def test_runs_in_libcosim_with_the_same_outputs(arx_fmu):
     """libcosim (DNV, via libcosimpy), an independent engine, gives what fmpy gives."""
     u = np.random.default_rng(11).normal(size=30)

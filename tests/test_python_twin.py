@@ -11,20 +11,17 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
-from fmu_builder import build_fmu
-from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
-from plant_fmu.arx_fmu import arx_fmu_spec
+from fmu_builder.python_build import call_in_fresh_process
 
 from fmu_slave import Slave, run_steps
 
 
 @pytest.fixture(scope="module")
-def twins(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    spec = arx_fmu_spec()
-    return build_fmu(spec, out, out / "build"), build_python_fmu(spec, out / "pythonfmu", out / "build")
+def twins(builds):
+    return builds.native("ARXPlant"), builds.twin("ARXPlant")
 
 
+@pytest.mark.plumbing
 def test_twin_validates_and_has_the_same_variables(twins):
     native, python = twins
     assert validate_fmu(str(python)) == []
@@ -41,6 +38,7 @@ def test_twin_validates_and_has_the_same_variables(twins):
     assert describe(native) == describe(python)
 
 
+@pytest.mark.plumbing
 def test_twin_gives_the_same_numbers(twins):
     params = {"na": 3, "nb": 2, "a[1]": -1.1, "a[2]": 0.4, "a[3]": -0.05, "b[1]": 0.7, "b[2]": 0.2, "y_0": 0.1}
     inputs = {"u": np.random.default_rng(2).normal(size=100)}

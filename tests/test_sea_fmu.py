@@ -11,9 +11,7 @@ from fmpy.validation import validate_fmu
 from numpy.testing import assert_allclose
 
 import plant_fmu.sea_model as sm
-from fmu_builder import build_fmu
-from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
-from plant_fmu.sea_fmu import sea_fmu_spec
+from fmu_builder.python_build import call_in_fresh_process
 from plant_fmu.sea_parameters import PARAMETER_NAMES, TRUE_PLANT, fmi_name, parameter_vector
 
 from fmu_slave import Slave, run_in_libcosim
@@ -25,10 +23,8 @@ OUTPUTS = [fmi_name(name) for name in sm.OUTPUT_NAMES]
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    spec = sea_fmu_spec()
-    return build_fmu(spec, out, out / "build"), build_python_fmu(spec, out / "pythonfmu", out / "build")
+def fmus(builds):
+    return builds.native("SEAExoskeleton"), builds.twin("SEAExoskeleton")
 
 
 def reference_parameters() -> np.ndarray:
@@ -65,6 +61,7 @@ def test_both_validate_with_no_problem(fmus):
         assert validate_fmu(str(fmu)) == []
 
 
+@pytest.mark.plumbing
 def test_native_pythonfmu_and_casadi_agree(fmus):
     """Same input sequence, 0.5 s: the two FMUs and the CasADi step give the same outputs."""
     tau = command(500)
@@ -84,6 +81,7 @@ def test_native_pythonfmu_and_casadi_agree(fmus):
     assert np.ptp(expected[:, 0]) > 0.1, "the hip must really move in this test"
 
 
+@pytest.mark.plumbing
 def test_libcosim_gives_the_fmpy_outputs(fmus):
     tau = command(300)
     engine = np.array(run_in_libcosim(fmus[0], {name: tau[:, i] for i, name in enumerate(TORQUES)}, ANGLES,
@@ -144,6 +142,7 @@ def test_communication_step_must_be_whole_substeps(fmus):
     slave.close()
 
 
+@pytest.mark.plumbing
 def test_pythonfmu_twin_runs_in_libcosim(fmus):
     """The pythonfmu twin in libcosim equals the native FMU in libcosim (own process: one load each)."""
     tau = command(100)

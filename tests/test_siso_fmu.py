@@ -18,7 +18,7 @@ from controller_fmu.siso_fmu import FMU_MPC, MPC_PPC, fmu_parameters, siso_fmu_s
 from controller_fmu.funnel import FunnelParameters
 from controller_fmu.siso_laws import Law, SisoLawParameters
 from fmu_builder import build_fmu
-from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
+from fmu_builder.python_build import call_in_fresh_process
 from orchestration.paper.examples import REFERENCES, law_parameters, step_reference
 from plant_fmu.arx import ArxPlant, arx_from_recursion
 
@@ -26,10 +26,8 @@ from fmu_slave import Slave, refusal_log, run_in_libcosim, run_steps
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus")
-    spec = siso_fmu_spec()
-    return build_fmu(spec, out, out / "build"), build_python_fmu(spec, out / "pythonfmu", out / "build")
+def fmus(builds):
+    return builds.native("PPCSisoController"), builds.twin("PPCSisoController")
 
 
 #: Example 1-2's settings typed in as printed (Section 4): Eq. 29's a1, a2, b1, b2 of the recursion with plus
@@ -101,6 +99,7 @@ def test_both_validate_with_no_problem(fmus):
 
 
 @pytest.mark.parametrize("case", CASES, ids=[f"{c[0].name}-{i}" for i, c in enumerate(CASES)])
+@pytest.mark.plumbing
 def test_native_fmu_equals_the_python_law_in_closed_loop(fmus, case):
     law, params, nominal, plant_model, y_ref = case
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref)
@@ -110,6 +109,7 @@ def test_native_fmu_equals_the_python_law_in_closed_loop(fmus, case):
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
 
 
+@pytest.mark.plumbing
 def test_native_fmu_law_4_equals_the_python_mpc_in_closed_loop(fmus):
     law, params, nominal, plant_model, y_ref = MPC_CASE
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref, MPC)
@@ -164,6 +164,7 @@ def test_law_4_falls_back_and_logs_when_the_qp_is_rejected(tmp_path, capsys):
 
 @pytest.mark.parametrize("case, mpc", [(case, None) for case in CASES] + [(MPC_CASE, MPC)],
                          ids=[f"{c[0].name}-{i}" for i, c in enumerate(CASES)] + ["MPC_PPC"])
+@pytest.mark.plumbing
 def test_pythonfmu_twin_equals_the_python_law(fmus, case, mpc):
     law, params, nominal, plant_model, y_ref = case
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref[:301], mpc)
@@ -174,6 +175,7 @@ def test_pythonfmu_twin_equals_the_python_law(fmus, case, mpc):
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12)
 
 
+@pytest.mark.plumbing
 def test_runs_in_libcosim_like_through_fmpy(fmus):
     rng = np.random.default_rng(4)
     inputs = {"y_ref": np.ones(200), "y_ref_next": np.ones(200), "y": rng.uniform(0.0, 1.0, 200)}
