@@ -380,7 +380,14 @@ def sea_energy() -> ca.Function:
 
 @functools.lru_cache(maxsize=None)
 def sea_substep() -> ca.Function:
-    """One substep of ``DT_SUB``: ``sea_substep(x, tau_cmd, p) -> x_next``.
+    """One substep of ``DT_SUB``: ``sea_substep(x, tau_cmd, p) -> x_next``; see :func:`substep_function`."""
+    return substep_function(DT_SUB)
+
+
+@functools.lru_cache(maxsize=None)
+def substep_function(h: float) -> ca.Function:
+    """One substep of length ``h`` (s): ``(x, tau_cmd, p) -> x_next``. The plant uses ``h = DT_SUB``
+    (:func:`sea_substep`); other lengths let a test measure the integrator's order.
 
     The current loop is linear and ``tau_cmd`` is held, so the motor torque is known
     exactly over the substep, ``tau_m(s) = tau_cmd + (tau_m(0) - tau_cmd) exp(-s / T_c)``;
@@ -391,7 +398,7 @@ def sea_substep() -> ca.Function:
     x, tau_cmd, p = _symbols()
     T_c = _Params(p).T_c
     f = sea_dynamics()
-    h = DT_SUB
+    h = float(h)
 
     def motor_torque(s: float) -> ca.SX:
         return tau_cmd + (x[12:15] - tau_cmd) * ca.exp(-s / T_c)
