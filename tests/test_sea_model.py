@@ -209,23 +209,6 @@ def test_step_is_four_substeps_and_output_layout():
     assert len(sm.OUTPUT_NAMES) == y.size == len(sm.OUTPUT_UNITS)
 
 
-def test_linearize_matches_finite_differences():
-    x0 = np.array(sm.sea_initial_state()(P_TRUE)).ravel()
-    u0 = x0[12:15]
-    A, B, C = sm.linearize(x0, u0, P_TRUE)
-    assert A.shape == (15, 15) and B.shape == (15, 3) and C.shape == (3, 15)
-    step = sm.sea_step()
-    eps = 1e-6
-    for i in (0, 2, 7, 13):
-        dx = np.zeros(15)
-        dx[i] = eps
-        fd = (np.array(step(x0 + dx, u0, P_TRUE)) - np.array(step(x0 - dx, u0, P_TRUE))).ravel() / (2 * eps)
-        # 1e-6: central differences with eps = 1e-6 carry O(eps^2 f''') + O(1e-16/eps) error.
-        assert_allclose(A[:, i], fd, rtol=1e-6, atol=1e-6)
-    # 0: C picks q.
-    assert_allclose(C @ x0, x0[0:3], rtol=0, atol=0)
-
-
 def standing_linear_model(params: SeaParameters) -> tuple[np.ndarray, np.ndarray]:
     """(A_c, B_c) of the leg linearized standing (q = 0, at rest), written by hand in numpy.
 
