@@ -375,7 +375,8 @@ def test_substep_is_fourth_order_against_a_tight_reference():
     # 12..20: 2^4 = 16 up to the next-order term (measured 16.2; at h = 1 ms, 0.5 ms: 16.3).
     assert 12.0 < ratio < 20.0, (
         f"substep error ratio h / (h/2) = {ratio:.2f} (errors {errors[0]:.3g}, {errors[1]:.3g}): "
-        f"RK4 gives ~16, a second-order scheme ~4")
+        f"RK4 gives ~16, a second-order scheme ~4 (an error that does not shrink with h means "
+        f"the dynamics differ from the reference)")
     # The plant's own substep (DT_SUB) is the one measured, not a copy.
     x1 = np.array(sm.substep_function(sm.DT_SUB)(x0, u, p)).ravel()
     assert_allclose(x1, np.array(sm.sea_substep()(x0, u, p)).ravel(), rtol=0, atol=0,
