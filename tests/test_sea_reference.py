@@ -19,7 +19,6 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from fmu_builder.step_rule import SAMPLE_TIME
 from plant_fmu import sea_model as sm
 from plant_fmu.sea_parameters import TRUE_PLANT, SeaParameters, parameter_vector
 
@@ -153,7 +152,7 @@ TEST_PLANT = dataclasses.replace(
                                b_m=(12.0, 11.0, 9.0), tau_cm=(1.7, 1.5, 1.2)),
 )
 
-#: Postures (rad): standing, a stance and a swing posture, each with the ankle off 0.
+#: Postures (rad): standing, then three with hip, knee and ankle all off 0.
 POSTURES = np.array([
     [0.0, 0.0, 0.0],
     [0.3, 0.1, -0.25],
@@ -162,7 +161,7 @@ POSTURES = np.array([
 ])
 
 
-def moving_state(params: SeaParameters) -> np.ndarray:
+def moving_state() -> np.ndarray:
     """Non-equilibrium state: links and rotors moving at different rates, springs deflected."""
     x = np.zeros(sm.N_STATES)
     x[0:3] = (0.35, 0.6, -0.2)
@@ -232,7 +231,7 @@ def test_dynamics_equal_the_reference_right_hand_side(params):
     ref = Reference(params)
     p = parameter_vector(params)
     rng = np.random.default_rng(32)
-    states = [moving_state(params)]
+    states = [moving_state()]
     for _ in range(6):
         x = np.zeros(sm.N_STATES)
         x[0:3] = rng.uniform(-1.5, 1.5, 3)
@@ -263,7 +262,7 @@ def test_drive_rows_with_a_command():
     params = TEST_PLANT
     ref = Reference(params)
     p = parameter_vector(params)
-    x = moving_state(params)
+    x = moving_state()
     assert np.all(np.abs(x[9:12] - x[3:6]) > 0.5)  # the damping term is several N m
     dx = np.array(sm.sea_dynamics()(x, COMMAND, p)).ravel()
     ddq, ddtheta_m = dx[3:6], dx[9:12]
@@ -306,7 +305,7 @@ def _standing_point():
         # Moving, with a command the drive has not reached: central differences of step 1e-5 carry
         # truncation eps^2 |x'''| / 6 ~ 4e-10 (measured to scale as eps^2) and round-off
         # ~1e-16 |x_next| / eps ~ 4e-10 (|x_next| up to 20 N m), so 5e-9.
-        ((TEST_PLANT, moving_state(TEST_PLANT), COMMAND), 1e-5, 5e-9),
+        ((TEST_PLANT, moving_state(), COMMAND), 1e-5, 5e-9),
         # Standing at the gravity command: at rest the smoothed Coulomb friction bends on the
         # scale v_s = 0.01 rad/s (its third derivative ~ tau_c / v_s^3), so step 1e-8: truncation
         # ~2e-10, round-off ~1e-16 |x_next| / eps ~ 1e-10 (|x_next| ~ 0.02), so 2e-9.
@@ -351,7 +350,7 @@ def test_substep_is_fourth_order_against_a_tight_reference():
     params = TEST_PLANT
     ref = Reference(params)
     p = parameter_vector(params)
-    x0, u = moving_state(params), COMMAND
+    x0, u = moving_state(), COMMAND
     horizon = 0.01
 
     def reference(rtol):
