@@ -61,8 +61,24 @@ class KnownBug:
     new: str
 
 
-#: The bugs an audit seeded into the code; each must make a test of its module fail.
-KNOWN_BUGS: tuple[KnownBug, ...] = ()
+#: Realistic bugs (those an audit once seeded into a copy, and more); each must make a test of its module fail.
+KNOWN_BUGS: tuple[KnownBug, ...] = (
+    KnownBug("plant: RK4 replaced by the (second-order) midpoint rule", "plant_fmu/sea_model.py",
+             "x_next = ca.vertcat(z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), motor_torque(h))",
+             "x_next = ca.vertcat(z + h * k2, motor_torque(h))"),
+    KnownBug("plant: linearize returns the continuous-time input matrix", "plant_fmu/sea_model.py",
+             "ca.jacobian(x_next, tau_cmd)]", "ca.jacobian(sea_dynamics()(x, tau_cmd, p), tau_cmd)]"),
+    KnownBug("plant: the foot's centre of mass on the wrong side of the ankle", "plant_fmu/sea_model.py",
+             "ankle + P.c[2] * f3]", "ankle - P.c[2] * f3]"),
+    KnownBug("plant: the drive's spring damping dropped", "plant_fmu/sea_model.py",
+             "spring_damping = P.D * (dtheta_m - dq)", "spring_damping = 0.0 * P.D * (dtheta_m - dq)"),
+    KnownBug("MPC: the sign of the input-weight term flipped", "controller_fmu/mpc_laws.py",
+             "+ w_u * ca.mtimes(L.T, u_prev * ones))", "- w_u * ca.mtimes(L.T, u_prev * ones))"),
+    KnownBug("MPC: a stale prediction for j >= 2 (the new increment not kept)", "controller_fmu/mpc_laws.py",
+             "        dys.append(dy_next)\n", ""),
+    KnownBug("MPC: the fallback holds u(k-1) instead of the clipped Eq. 24 increment", "controller_fmu/mpc_laws.py",
+             "u_fb = ca.fmin(ca.fmax(u_prev + du_fallback, -u_max), u_max)", "u_fb = u_prev"),
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,34 +239,41 @@ def _project_copy(into: Path) -> Path:
     return into
 
 
-def _first_failure(output: str) -> str:
-    """The short summary's first line (``FAILED test - message``), or the tail of the output."""
-    for line in output.splitlines():
-        if line.startswith(("FAILED ", "ERROR ")):
-            return line
-    return " | ".join(output.strip().splitlines()[-3:])
+def _failures(output: str) -> list[str]:
+    """The short summary's lines (``FAILED test - message``), or else the tail of the output."""
+    lines = [line for line in output.splitlines() if line.startswith(("FAILED ", "ERROR "))]
+    return lines or [" | ".join(output.strip().splitlines()[-3:])]
+
+
+def _environment(copy: Path) -> dict[str, str]:
+    """The copy's modules ahead of any installed ones; wide lines, so that the summary keeps each message."""
+    return dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1", COLUMNS="400")
 
 
 def run_mutant(copy: Path, mutant: Mutant, timeout: float) -> Outcome:
-    """Apply ``mutant`` to ``copy``, run its target's tests (stop at the first failure), restore."""
+    """Apply ``mutant`` to ``copy``, run its target's tests, restore.
+
+    A generated mutant stops at the first failure; a known bug runs every test, so that the
+    report lists each test that catches it.
+    """
     original = (ROOT / mutant.path).read_text()
     target = copy / mutant.path
     start = time.perf_counter()
     try:
         target.write_text(mutated_source(ROOT, mutant))
-        env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1")
-        command = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", "-m", "not slow",
-                   *TARGETS[mutant.path]]
+        env = _environment(copy)
+        command = [sys.executable, "-m", "pytest", "-q", "-rfE", "-p", "no:cacheprovider", "-m", "not slow",
+                   *([] if mutant.bug else ["-x"]), *TARGETS[mutant.path]]
         try:
             done = subprocess.run(command, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
             return Outcome(mutant, True, f"timeout after {timeout:.0f} s", time.perf_counter() - start)
         if done.returncode == 0:
             return Outcome(mutant, False, "every test passed", time.perf_counter() - start)
+        failures = _failures(done.stdout)
         if done.returncode not in (1, 2):
-            return Outcome(mutant, True, f"pytest exit code {done.returncode}: {_first_failure(done.stdout)}",
-                           time.perf_counter() - start)
-        return Outcome(mutant, True, _first_failure(done.stdout), time.perf_counter() - start)
+            failures[0] = f"pytest exit code {done.returncode}: {failures[0]}"
+        return Outcome(mutant, True, "\n    ".join(failures), time.perf_counter() - start)
     finally:
         target.write_text(original)
 
@@ -260,9 +283,8 @@ def _baseline_seconds(copy: Path, paths: set[str]) -> dict[str, float]:
     seconds = {}
     for path in sorted(paths):
         start = time.perf_counter()
-        env = dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1")
         done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not slow",
-                               *TARGETS[path]], cwd=copy, env=env, capture_output=True, text=True)
+                               *TARGETS[path]], cwd=copy, env=_environment(copy), capture_output=True, text=True)
         if done.returncode != 0:
             raise SystemExit(f"the tests of {path} fail on the unchanged code:\n{done.stdout[-2000:]}")
         seconds[path] = time.perf_counter() - start

@@ -41,11 +41,13 @@ def columns(records, base):
     return np.column_stack([records[f"{base}[{i}]"] for i in JOINTS])
 
 
-@pytest.mark.parametrize("mode, short, seconds", [(ExoMode.PID, "pid", 10.0), (ExoMode.PID_FF, "pid_ff", 10.0),
+@pytest.mark.parametrize("mode, short, seconds", [(ExoMode.PID, "pid", 2.5), (ExoMode.PID_FF, "pid_ff", 2.5),
                                                    (ExoMode.PID_FF_PPC, "pid_ff_ppc", 2.0),
-                                                   (ExoMode.MPC_FF_PPC, "mpc_ff_ppc", 10.0)])
+                                                   (ExoMode.MPC_FF_PPC, "mpc_ff_ppc", 2.5)])
 def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, seconds):
-    """Example 3 (Table 2) through the FMUs == the CasADi law and plant step in one Python loop.
+    """Example 3 (Table 2) through the FMUs == the CasADi law and plant step in one Python loop, over the
+    gait's start ramp (1.2 s) and a stride (1.2 s) after it: every connection and the order of the calls
+    show there; the rest of the 10 s repeats the same steps.
 
     Mode 2 is compared over its first 2 s: its switching term sign(s) turns a round-off difference
     between compiled C and CasADi's virtual machine into a different switch (first seen at 2.16 s), and
@@ -56,7 +58,7 @@ def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, second
     monolithic = simulate_exo(ExoControllerParameters(mode=mode), duration=seconds)
     n = len(monolithic.t)
     assert len(records) == n + 1  # the co-simulation also records t_N
-    # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 10^4 steps.
+    # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 2500 steps.
     # 1e-10 rad in mode 3: qrqp's active-set solves round differently in compiled C and in the virtual
     # machine, and the loop carries it (measured 6e-12 rad over 10 s, no QP rejected in either).
     angles = 1e-10 if mode == ExoMode.MPC_FF_PPC else 1e-12

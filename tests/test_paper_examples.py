@@ -4,6 +4,7 @@ paper command."""
 from __future__ import annotations
 
 import csv
+import re
 import shutil
 from pathlib import Path
 
@@ -256,8 +257,9 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
     mpc_rows = rows[start:start + len(mpc_horizons)]
     assert [int(row[0]) for row in mpc_rows] == list(mpc_horizons)
-    # median <= 99.9th percentile <= maximum; fallbacks counted over the 10 000 samples of the run.
-    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= 10_000
+    # median <= 99.9th percentile <= maximum; fallbacks counted over the samples of the run.
+    samples = int(re.search(r"\((\d+) samples\)", out)[1])
+    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= samples
                for row in mpc_rows)
     start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
     exo_rows = rows[start:start + len(exo_horizons)]

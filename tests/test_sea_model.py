@@ -323,10 +323,11 @@ def test_energy_never_increases_with_losses():
 
 
 def test_step_accuracy_against_tight_reference():
-    """True plant with current loop and friction, 2 s of gait-like command, tau_cmd held per 1 ms."""
+    """True plant with current loop and friction, 0.5 s of gait-like command (joint speeds up to 1.7 rad/s),
+    tau_cmd held per 1 ms. (The integrator's order is measured in test_sea_reference.py.)"""
     p = parameter_vector(GAIT_PLANT)
     x0 = np.array(sm.sea_initial_state()(p)).ravel()
-    n = 2000
+    n = 500
     tau = gait_like_command(x0, n)
     states = sm.simulate(x0, tau, p)
     f = sm.sea_dynamics()
@@ -341,7 +342,7 @@ def test_step_accuracy_against_tight_reference():
         x = sol.y[:, -1]
         reference.append(x)
     reference = np.array(reference)
-    # 1e-6 rad: required bound; measured 1.0e-7 rad (knee).
+    # 1e-6 rad: required bound; measured 8.2e-8 rad (knee; 1.0e-7 rad over 2 s).
     assert_allclose(states[:, 0:3], reference[:, 0:3], rtol=0, atol=1e-6)
     # 1e-9 N m: the motor torque is the current loop's exact response to the held command;
     # measured 1e-10 N m (the reference's own tolerance).

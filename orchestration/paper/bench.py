@@ -51,7 +51,7 @@ from plant_fmu.gait_reference import GaitParameters, evaluate
 
 from ..fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
 from .closed_loop import simulate_siso
-from .exo_example import simulate_exo
+from .exo_example import DURATION, simulate_exo
 from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = SAMPLE_TIME  #: s
@@ -266,14 +266,14 @@ MPC_HORIZONS = (5, 10, 20)
 MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 
-def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS) -> list[str]:
-    """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over the
-    closed loop of :data:`MPC_BENCH_SECONDS`."""
-    samples = round(MPC_BENCH_SECONDS / T)
+def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS, seconds: float = MPC_BENCH_SECONDS) -> list[str]:
+    """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over a
+    closed loop of ``seconds`` (s)."""
+    samples = round(seconds / T)
     y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)
     lines = [f"MPC-PPC (SISO law 4), generated C alone, per control step (solve, outputs, update) over a "
-             f"{MPC_BENCH_SECONDS:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
+             f"{seconds:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, qrqp capped at "
              f"{FMU_MPC.max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
@@ -296,14 +296,14 @@ def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS) -> list[str]:
 EXO_MPC_HORIZONS = (5, 10, 20, 40)
 
 
-def exo_mpc_bench_lines(horizons: tuple[int, ...] = EXO_MPC_HORIZONS) -> list[str]:
+def exo_mpc_bench_lines(horizons: tuple[int, ...] = EXO_MPC_HORIZONS, seconds: float = DURATION) -> list[str]:
     """Generated C of mode 3 alone (three joints), per control step: median, 99.9th percentile and
-    maximum over 10 s.
+    maximum over ``seconds`` (s) of Example 3 (10 s unless told).
 
     The inputs are those of the monolithic Example 3 run with Table 2 and the default MPC
     (N = 40), replayed sample by sample into each horizon's C: the same gait and leg states."""
     params = ExoControllerParameters(mode=ExoMode.MPC_FF_PPC)
-    run = simulate_exo(params)
+    run = simulate_exo(params, seconds)
     q_ref_next, dq_ref_next, ddq_ref_next = evaluate(GaitParameters(), run.t + params.T)
     inputs = np.hstack([run["q_ref"], q_ref_next, dq_ref_next, ddq_ref_next, run["q"], run["theta_m"]])
     tuning = default_mpc()
@@ -402,8 +402,9 @@ def cosim_bench_lines(repeats: int = NATIVE_REPEATS, with_twins: bool = True) ->
     return lines
 
 
-#: The short form (``quick``): one horizon per MPC, the native co-simulation once, no pythonfmu twins.
-QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS = (5,), (5,)
+#: The short form (``quick``): one horizon per MPC over a shorter closed loop, the native co-simulation
+#: once, no pythonfmu twins.
+QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS = (5,), (5,), 0.5
 
 
 def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
@@ -420,9 +421,9 @@ def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
     lines.append("")
     lines += exo_bench_lines(20 * n_steps)  # 100 000 steps at the default 5000
     lines.append("")
-    lines += mpc_bench_lines(QUICK_MPC_HORIZONS if quick else MPC_HORIZONS)
+    lines += mpc_bench_lines(QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick else mpc_bench_lines()
     lines.append("")
-    lines += exo_mpc_bench_lines(QUICK_EXO_MPC_HORIZONS if quick else EXO_MPC_HORIZONS)
+    lines += exo_mpc_bench_lines(QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick else exo_mpc_bench_lines()
     lines.append("")
     lines += fmu_bench_lines(n_steps)
     lines.append("")
