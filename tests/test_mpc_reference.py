@@ -1,0 +1,259 @@
+"""Independent references for the MPC laws: prediction, bounded QP and fallback computed in numpy.
+
+Nothing in the reference path uses the project's CasADi pieces (prediction matrices, QP data,
+solver, acceptance test): the prediction is the ARX model of Eq. 1 simulated over the horizon with
+the perturbation estimate of Eq. 20 held, the QP is solved by an exact active-set enumeration in
+numpy, and the fallback is Eq. 24 in its positional form (``numpy_law`` of the SISO tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from controller_fmu.controller import MpcController
+from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.siso_laws import Law
+from orchestration.paper.examples import EXAMPLE2_NOMINAL, PLANT, law_parameters
+from test_siso_laws import numpy_desired_next_error, numpy_law
+
+
+# --- the bounded least-squares QP, solved exactly -------------------------------------------------
+
+
+def _kkt_point(H, g, C, d, S):
+    """The minimiser of 1/2 z'Hz - g'z with rows S of C z <= d as equalities, and their multipliers."""
+    n, size = H.shape[0], len(S)
+    K = np.block([[H, C[S].T], [C[S], np.zeros((size, size))]])
+    sol = np.linalg.solve(K, np.concatenate([g, d[S]]))
+    return sol[:n], sol[n:]
+
+
+def reference_qp(A, b, C, d):
+    """argmin |A z - b|^2 subject to C z <= d (A of full column rank: strictly convex), and its active rows.
+
+    The answer is certified, not trusted: a point that solves the KKT system of a set S of rows held as
+    equalities, is feasible and has multipliers >= 0 on S is the unique minimiser (the KKT conditions
+    are sufficient for a convex QP), exact to round-off. Candidate sets: none, then the rows SLSQP ends
+    on, then every set of rows near SLSQP's point (SLSQP only guesses: its own tolerances are not
+    trusted, which is why neither it nor trust-constr gives the reference value).
+    """
+    from scipy.optimize import minimize
+
+    n = A.shape[1]
+    H, g = A.T @ A, A.T @ b
+    keep = np.isfinite(d)
+    C, d = C[keep], d[keep]
+    tol_z = 1e-12 * (1.0 + np.abs(d).max(initial=0.0))
+    tol_lam = 1e-12 * (1.0 + np.abs(g).max())
+
+    def certified(S):
+        try:
+            z, lam = _kkt_point(H, g, C, d, list(S))
+        except np.linalg.LinAlgError:
+            return None  # dependent rows (e.g. both bounds of one variable): not a candidate
+        if np.all(C @ z <= d + tol_z) and np.all(lam >= -tol_lam):
+            return z
+        return None
+
+    z = certified(())
+    if z is not None:
+        return z, []
+    guess = minimize(lambda v: 0.5 * v @ H @ v - g @ v, np.zeros(n), jac=lambda v: H @ v - g, method="SLSQP",
+                     constraints=[{"type": "ineq", "fun": lambda v: d - C @ v, "jac": lambda v: -C}],
+                     options={"ftol": 1e-15, "maxiter": 500}).x
+    slack = d - C @ guess
+    S = [i for i in range(len(d)) if slack[i] < 1e-7 * (1.0 + abs(d[i]))]
+    z = certified(S)
+    if z is not None:
+        return z, S
+    near = [i for i in range(len(d)) if slack[i] < 1e-3 * (1.0 + abs(d[i]))]
+    for size in range(1, min(n, len(near)) + 1):
+        for S in itertools.combinations(near, size):
+            z = certified(S)
+            if z is not None:
+                return z, list(S)
+    raise AssertionError("reference QP: no active set satisfies the KKT conditions")
+
+
+def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo, u_hi, du_lo, du_hi, du_max):
+    """The MPC's first move du(k) by the reference, and the active rows.
+
+    ``y_past = [y(k), y(k-1), ...]``, ``u_past = [u(k-1), u(k-2), ...]`` (zeros before the start).
+    Prediction: Eq. 1 positional, ``y(m) = -sum a_i y(m-i) + sum b_l u(m-l) + zeta(k)`` for
+    m = k+1..k+N with zeta(k) of Eq. 20 held; this is the incremental prediction of the law's
+    docstring written without differences (subtracting two consecutive lines gives it).
+    ``u(k+i) = u(k-1) + du(k) + ... + du(k+i)``, du = 0 after the first M.
+    Bounds: ``u_lo <= u(k+j) <= u_hi`` (j = 0..M-1; u is held after), ``du_lo <= du(k) <= du_hi``,
+    ``|du(k+i)| <= du_max`` for i >= 1.
+    """
+    a, b = np.array(model.a), np.array(model.b)
+    na, nb = len(a), len(b)
+    zeta = y_past[0] + a @ y_past[1:na + 1] - b @ u_past[:nb]
+
+    def predict(z):
+        u_future = u_past[0] + np.cumsum(np.concatenate([z, np.zeros(N - M)]))  # u(k..k+N-1)
+        ys = list(y_past[::-1][-(na + 1):])  # ..., y(k-1), y(k): oldest first
+        us = list(u_past[::-1][-nb:]) + list(u_future)  # u(k-nb), ..., u(k+N-1)
+        out = []
+        for j in range(1, N + 1):
+            # y(k+j): ys[-i] is y(k+j-i); us index of u(k+j-l) is nb + j - l.
+            y_next = -sum(a[i - 1] * ys[-i] for i in range(1, na + 1)) \
+                + sum(b[l - 1] * us[nb + j - l] for l in range(1, nb + 1)) + zeta
+            ys.append(y_next)
+            out.append(y_next)
+        return np.array(out)
+
+    F = predict(np.zeros(M))
+    G = np.column_stack([predict(e) - F for e in np.eye(M)])  # the prediction is affine in z
+    L = np.tril(np.ones((N, M)))
+    A = np.vstack([np.sqrt(w_e) * G, np.sqrt(w_u) * L, np.sqrt(w_du) * np.eye(M)])
+    rhs = np.concatenate([np.sqrt(w_e) * (target - F), -np.sqrt(w_u) * u_past[0] * np.ones(N), np.zeros(M)])
+    Lm = np.tril(np.ones((M, M)))
+    du_hi_v = np.concatenate([[du_hi], np.full(M - 1, du_max)])
+    du_lo_v = np.concatenate([[du_lo], np.full(M - 1, -du_max)])
+    C = np.vstack([np.eye(M), -np.eye(M), Lm, -Lm])
+    d = np.concatenate([du_hi_v, -du_lo_v, np.full(M, u_hi - u_past[0]), np.full(M, u_past[0] - u_lo)])
+    z, active = reference_qp(A, rhs, C, d)
+    return z[0], active
+
+
+# --- closed loop: controller against the reference at every sample -------------------------------
+
+
+def reference_reference_signal(steps):
+    """A step to 1 with a 20 Hz sine on top from sample 60 on: both a large move and tracking."""
+    k = np.arange(steps + 1)
+    return 1.0 + np.where(k >= 60, 0.3 * np.sin(2 * np.pi * 20.0 * k * 5e-4), 0.0)
+
+
+def run_against_reference(params, mpc, nominal, plant, steps, y_ref, with_eq24=False):
+    """MpcController on the ARX ``plant`` (simulated here); at each sample the reference's u(k)
+    from the same measured past. Returns u, the reference's u (NaN at fallback samples), the
+    fallback flags, the number of samples with an active bound, and (``with_eq24``, runs that stay
+    inside the funnel) Eq. 24's clipped u."""
+    controller = MpcController(nominal, params, mpc)
+    na, nb = max(nominal.na, plant.na) + 1, max(nominal.nb, plant.nb) + 1
+    y, u = np.zeros(steps + 1), np.zeros(steps)
+    expected, fallback, eq24 = np.full(steps, np.nan), np.zeros(steps, bool), np.zeros(steps)
+    n_active = 0
+    u_max, du_max = params.u_max, mpc.du_max
+    for k in range(steps):
+        result = controller.step(y[k], y_ref[k], y_ref[k + 1])
+        u[k] = result.u
+        fallback[k] = result.diagnostics["qp_fallback"] == 1.0
+        y_past = np.array([y[k - i] if k - i >= 0 else 0.0 for i in range(na + 1)])
+        u_past = np.array([u[k - 1 - j] if k - 1 - j >= 0 else 0.0 for j in range(nb + 1)])
+        E_star = numpy_desired_next_error(Law.OSAC_PPC, params, y_ref[k] - y[k], k) if mpc.ppc else 0.0
+        target = y_ref[k + 1] - E_star
+        du, active = mpc_reference_step(nominal, y_past, u_past, target, mpc.horizon, mpc.moves,
+                                        mpc.weight_error, mpc.weight_input, mpc.weight_increment,
+                                        -u_max, u_max, -du_max, du_max, du_max)
+        expected[k] = u_past[0] + du
+        n_active += bool(active)
+        if with_eq24:
+            # Eq. 24 (OSAC-PPC, positional form, unsaturated), its increment clipped, then u clipped.
+            u24 = numpy_law(Law.OSAC_PPC, nominal, params, y_past, u_past, y_ref[k], y_ref[k + 1], k)
+            eq24[k] = np.clip(u_past[0] + np.clip(u24 - u_past[0], -du_max, du_max), -u_max, u_max)
+        past_y = np.array([y[k - i] if k - i >= 0 else 0.0 for i in range(plant.na)])
+        past_u = np.array([u[k - j] if k - j >= 0 else 0.0 for j in range(plant.nb)])
+        y[k + 1] = -np.dot(plant.a, past_y) + np.dot(plant.b, past_u)
+    return u, expected, fallback, n_active, eq24
+
+
+CASES = {
+    # name: (nominal model, N, M, w_e, w_u, w_du, u_max, du_max, ppc). Free runs on the exact model (with
+    # Example 2's model and no bound some of these loops diverge, which would hide early errors in the scale).
+    "N5_M3_free": (PLANT, 5, 3, 1.0, 0.02, 0.05, np.inf, np.inf, False),
+    "N10_M3_free": (PLANT, 10, 3, 2.0, 0.05, 0.01, np.inf, np.inf, False),
+    "N5_M5_free": (PLANT, 5, 5, 1.0, 0.02, 0.05, np.inf, np.inf, False),
+    "N10_M10_free": (PLANT, 10, 10, 1.0, 0.01, 0.02, np.inf, np.inf, False),
+    # u_max = 1.2 holds y near 0.5 of the step to 1: the u bound is active at every sample.
+    "N5_M3_bounds": (EXAMPLE2_NOMINAL, 5, 3, 1.0, 0.02, 0.01, 1.2, 0.15, False),
+    # u_max = 3.5 lets y track (steady u about 2.2 to 2.9); du_max is active on the way up.
+    "N10_M3_bounds": (EXAMPLE2_NOMINAL, 10, 3, 1.0, 0.03, 0.005, 3.5, 0.15, False),
+    "N10_M3_bounds_ppc": (EXAMPLE2_NOMINAL, 10, 3, 1.0, 0.03, 0.005, 3.5, 0.15, True),
+    "N5_M5_bounds_ppc": (EXAMPLE2_NOMINAL, 5, 5, 1.0, 0.02, 0.01, 3.5, 0.15, True),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_mpc_first_move_matches_numpy_reference_along_a_closed_loop(case):
+    """u(k) of MpcController (Example 2's nominal model, on Eq. 29's plant) equals the first move of
+    the reference QP at every sample: prediction by Eq. 1 over N > 1 samples, all three weights
+    nonzero, bounds on u and du inactive ("free") or active; with ppc the target is moved by E*(k+1)
+    of Eq. 22-23 on the closed-form funnel."""
+    nominal, N, M, w_e, w_u, w_du, u_max, du_max, ppc = CASES[case]
+    params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=u_max)
+    mpc = MpcParameters(horizon=N, moves=M, weight_error=w_e, weight_input=w_u, weight_increment=w_du,
+                        du_max=du_max, ppc=ppc)
+    steps = 120
+    u, expected, fallback, n_active, _ = run_against_reference(params, mpc, nominal, PLANT, steps,
+                                                               reference_reference_signal(steps))
+    assert not fallback.any(), f"the QP was rejected at samples {np.flatnonzero(fallback)}"
+    if np.isfinite(u_max):
+        assert n_active >= 5, "bounds must be active at several samples, else this case shows nothing"
+    else:
+        assert n_active == 0
+    scale = np.abs(expected).max()
+    # 1e-8 of u's range: qrqp solves the KKT system of the same active set (its tolerances 1e-8 on the
+    # scaled problem); a wrong weight, prediction or target moves u by percents.
+    k_bad = np.flatnonzero(np.abs(u - expected) > 1e-8 * scale)
+    assert_allclose(u / scale, expected / scale, rtol=0, atol=1e-8,
+                    err_msg=f"{case}: MPC u(k) differs from the numpy reference (prediction, QP cost, bounds "
+                            f"or target); first bad samples {k_bad[:5]}")
+
+
+def test_ppc_moves_the_target_by_the_desired_next_error():
+    """With ppc the MPC's target is y_d(k+1) - E*(k+1): the reference with E* = 0 does not match the
+    MPC-PPC run, while the reference with the closed-form E* does (the test above); so E* enters."""
+    N, M, w_e, w_u, w_du = 5, 3, 1.0, 0.02, 0.01
+    params = law_parameters(Law.OSAC_PPC, 200.0)
+    mpc = MpcParameters(horizon=N, moves=M, weight_error=w_e, weight_input=w_u, weight_increment=w_du, ppc=True)
+    steps = 40
+    y_ref = reference_reference_signal(steps)
+    u, with_e_star, *_ = run_against_reference(params, mpc, EXAMPLE2_NOMINAL, PLANT, steps, y_ref)
+    _, without, *_ = run_against_reference(params, dataclasses.replace(mpc, ppc=False), EXAMPLE2_NOMINAL, PLANT,
+                                           steps, y_ref)
+    scale = np.abs(with_e_star).max()
+    # As above: same active set, qrqp's 1e-8.
+    assert_allclose(u / scale, with_e_star / scale, rtol=0, atol=1e-8,
+                    err_msg="MPC-PPC's u(k) is not the reference with target y_d(k+1) - E*(k+1)")
+    # The u-sequences differ by far more than that from the first sample (E*(1) is O(1) here).
+    assert np.abs(u[0] - without[0]) > 1e-3 * scale
+
+
+@pytest.mark.parametrize("nominal, u_max, max_iter, reaches_u_max, min_accepted", [
+    # One iteration: every QP rejected; u ramps at |du| = du_max up to u_max = 0.3 and stays there.
+    (PLANT, 0.3, 1, True, 0),
+    # Three iterations on Example 2's model: most QPs rejected, some accepted.
+    (EXAMPLE2_NOMINAL, 1.0, 3, False, 3)], ids=["every_sample", "mixed"])
+def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_iter, reaches_u_max, min_accepted):
+    """With qrqp capped at a few iterations the QP is rejected at many samples; at each, u(k) equals
+    Eq. 24's OSAC-PPC control (positional form, numpy), its increment clipped to |du| <= du_max and then
+    u to |u| <= u_max. Where the QP is accepted, u(k) is the reference QP's first move."""
+    params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=u_max)
+    mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02, max_iter=max_iter)
+    steps = 60
+    u, expected, fallback, _, eq24 = run_against_reference(params, mpc, nominal, PLANT, steps,
+                                                           reference_reference_signal(steps), with_eq24=True)
+    accepted = ~fallback
+    assert fallback.sum() >= 40, "the fallback must act at many samples, else this test shows nothing"
+    assert accepted.sum() >= min_accepted
+    # The clipped increment is not u(k-1): the fallback moves u at many of its samples.
+    held = np.concatenate([[0.0], u[:-1]])
+    assert np.sum(np.abs(eq24[fallback] - held[fallback]) > 1e-3) >= 20
+    if reaches_u_max:
+        assert np.isclose(np.abs(u[fallback]), u_max).sum() >= 5, "the u bound must act on fallback samples"
+    # 1e-12: Eq. 24 in incremental (law) and positional (numpy) form differ by round-off; clipping is exact.
+    assert_allclose(u[fallback], eq24[fallback], rtol=0, atol=1e-12,
+                    err_msg=f"fallback u(k) is not Eq. 24's increment clipped to the bounds, at fallback samples "
+                            f"{np.flatnonzero(fallback)[:8]}")
+    # Accepted samples: qrqp's point passed the KKT test at 1e-6 (ACCEPT_TOLERANCE) within few iterations,
+    # so only that tolerance holds, in the unit of u (1 + u_max, the acceptance test's scale).
+    assert_allclose(u[accepted], expected[accepted], rtol=0, atol=1e-6 * (1 + u_max),
+                    err_msg="an accepted QP solution is not the reference's first move")
