@@ -243,16 +243,16 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
                                                            reference_reference_signal(steps), with_eq24=True)
     accepted = ~fallback
     assert fallback.sum() >= 40, "the fallback must act at many samples, else this test shows nothing"
-    assert accepted.sum() >= min_accepted
-    # The clipped increment is not u(k-1): the fallback moves u at many of its samples.
-    held = np.concatenate([[0.0], u[:-1]])
-    assert np.sum(np.abs(eq24[fallback] - held[fallback]) > 1e-3) >= 20
-    if reaches_u_max:
-        assert np.isclose(np.abs(u[fallback]), u_max).sum() >= 5, "the u bound must act on fallback samples"
     # 1e-12: Eq. 24 in incremental (law) and positional (numpy) form differ by round-off; clipping is exact.
     assert_allclose(u[fallback], eq24[fallback], rtol=0, atol=1e-12,
                     err_msg=f"fallback u(k) is not Eq. 24's increment clipped to the bounds, at fallback samples "
                             f"{np.flatnonzero(fallback)[:8]}")
+    # What the comparison covers: the expected value is not u(k-1) at many samples, and reaches u_max.
+    held = np.concatenate([[0.0], u[:-1]])
+    assert np.sum(np.abs(eq24[fallback] - held[fallback]) > 1e-3) >= 20
+    if reaches_u_max:
+        assert np.isclose(np.abs(eq24[fallback]), u_max).sum() >= 5, "the u bound must act on fallback samples"
+    assert accepted.sum() >= min_accepted
     # Accepted samples: qrqp's point passed the KKT test at 1e-6 (ACCEPT_TOLERANCE) within few iterations,
     # so only that tolerance holds, in the unit of u (1 + u_max, the acceptance test's scale).
     assert_allclose(u[accepted], expected[accepted], rtol=0, atol=1e-6 * (1 + u_max),
