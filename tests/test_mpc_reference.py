@@ -257,3 +257,174 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
     # so only that tolerance holds, in the unit of u (1 + u_max, the acceptance test's scale).
     assert_allclose(u[accepted], expected[accepted], rtol=0, atol=1e-6 * (1 + u_max),
                     err_msg="an accepted QP solution is not the reference's first move")
+
+
+# --- exoskeleton, mode 3: the joint models and the per-joint MPC ---------------------------------
+
+
+def joint_state_space(i, T):
+    """The joint model of exo_mpc's docstring, continuous: states q, dq, theta, dtheta, tau_m; input tau_cmd;
+    output q. Link inertia H_ii of Table 1 at the gait's mean posture, drive values of the true plant."""
+    from controller_fmu.nominal_model import TABLE1
+    from plant_fmu.gait_reference import GaitParameters, evaluate
+    from plant_fmu.sea_model import sea_inertia
+    from plant_fmu.sea_parameters import TRUE_PLANT
+
+    gait = GaitParameters()
+    posture = evaluate(gait, np.arange(0.0, gait.period, T) + gait.ramp_time)[0].mean(axis=0)
+    J = float(np.asarray(sea_inertia()(posture, TABLE1.plant_vector())[0])[i, i])
+    jp, T_c = TRUE_PLANT.joints, TRUE_PLANT.drive.T_c
+    B, K, D, b_q, b_m = jp.J_m[i] * jp.N[i] ** 2, jp.K[i], jp.D[i], jp.b_q[i], jp.b_m[i]
+    # Rows: dq; J ddq = K (theta - q) + D (dtheta - dq) - b_q dq; dtheta;
+    # B ddtheta = tau_m - K (theta - q) - D (dtheta - dq) - b_m dtheta; T_c dtau_m = tau_cmd - tau_m.
+    A = np.zeros((5, 5))
+    A[0, 1] = A[2, 3] = 1.0
+    A[1] = [-K / J, -(D + b_q) / J, K / J, D / J, 0.0]
+    A[3] = [K / B, D / B, -K / B, -(D + b_m) / B, 1.0 / B]
+    A[4, 4] = -1.0 / T_c
+    b = np.zeros(5)
+    b[4] = 1.0 / T_c
+    return A, b
+
+
+def zoh(A, b, T):
+    """Zero-order hold by the exponential of the augmented matrix [[A, b], [0, 0]] T."""
+    from scipy.linalg import expm
+
+    n = len(b)
+    E = expm(np.block([[A, b[:, None]], [np.zeros((1, n + 1))]]) * T)
+    return E[:n, :n], E[:n, n]
+
+
+def arx_impulse_response(model, n):
+    """y(0..n-1) of Eq. 1 (zeta = 0) for u = 1 at sample 0 only."""
+    y, u = np.zeros(n), np.zeros(n)
+    u[0] = 1.0
+    for k in range(n):
+        y[k] = -sum(a * y[k - i] for i, a in enumerate(model.a, 1) if k - i >= 0) \
+            + sum(bl * u[k - l] for l, bl in enumerate(model.b, 1) if k - l >= 0)
+    return y
+
+
+@pytest.fixture(scope="module")
+def exo_models():
+    from controller_fmu.exo_mpc import default_mpc
+
+    return default_mpc().models
+
+
+def test_joint_models_are_the_zoh_discretised_joint(exo_models):
+    """Each joint's ARX (5, 5) model is the 5-state joint model discretised with a zero-order hold at
+    1 ms: its poles are exp(eig(A) T), and its impulse response is C Ad^(k-1) Bd (Markov parameters),
+    from the continuous model built here and scipy's matrix exponential."""
+    T = 1e-3
+    for i, model in enumerate(exo_models):
+        A, b = joint_state_space(i, T)
+        Ad, bd = zoh(A, b, T)
+        poles = np.exp(np.linalg.eigvals(A) * T)
+        # 1e-9: coefficients of a polynomial with roots near 1 (O(10) values); a wrong inertia, spring or
+        # time constant moves them by far more.
+        assert_allclose(model.a, np.real(np.poly(poles))[1:], rtol=0, atol=1e-9,
+                        err_msg=f"joint {i}: A(z^-1) of the ARX model is not that of the ZOH joint model")
+        n = 400
+        markov = np.array([0.0] + [(np.linalg.matrix_power(Ad, k - 1) @ bd)[0] for k in range(1, n)])
+        h = arx_impulse_response(model, n)
+        # 1e-6 of the largest response: scipy's ss2tf (joint_models) forms B(z^-1) as a difference of two
+        # polynomials with roots near 1, which costs about 7 digits (up to 1.4e-7 of b at the hip); a wrong
+        # inertia, spring, damping or time constant changes the response by percents.
+        assert_allclose(h / np.abs(markov).max(), markov / np.abs(markov).max(), rtol=0, atol=1e-6,
+                        err_msg=f"joint {i}: impulse response of the ARX model is not the ZOH joint model's")
+
+
+def exo_mode3_against_reference(mpc, steps):
+    """Mode 3 on the SEA leg (true plant, from the gait's first posture) along the gait; per sample and
+    joint the reference torque from the measured past kept here: the MPC on the joint's ARX model
+    (target -E*(k+1), u = tau - tau_ff, bounds of exo_mpc's docstring) and mode 2's torque (Eq. 36 +
+    feed-forward + PPC, continuing from the applied torque), each clipped to |tau| <= tau_max and
+    |tau(k) - tau(k-1)| <= dtau_max. tau_ff(k) and E*(k+1) are taken from the controller's diagnostics
+    (mode 2's pieces, tested on their own in the exoskeleton controller's tests)."""
+    from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
+    from controller_fmu.exo_mpc import ExoMpcController, diagnostic
+    from plant_fmu.sea_model import sea_initial_state, sea_step
+    from test_exo_fmu import gait_rows, leg_at_the_gait_start, measured
+
+    params = ExoControllerParameters(mode=ExoMode.MPC_FF_PPC)
+    controller = ExoMpcController(params, mpc)
+    p_plant = leg_at_the_gait_start()
+    x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
+    tau_max, rate = np.array(params.tau_max), np.array(mpc.dtau_max)
+    taus, mpc_ref, mode2, fallback, actives = (np.zeros((steps, 3)) for _ in range(5))
+    ys, us, ffs, eps = (np.zeros((steps, 3)) for _ in range(4))
+    for k, reference in enumerate(gait_rows(steps)):
+        w = measured(reference, x_plant)
+        tau, diag = controller.step(w)
+        taus[k], fallback[k] = tau, diagnostic(diag, "qp_fallback")
+        ff, E_star = diagnostic(diag, "tau_ff"), diagnostic(diag, "E_star")
+        q_ref, q_ref_next, q = w[0:3], w[3:6], w[12:15]
+        ys[k], ffs[k], eps[k] = q - q_ref, ff, q_ref_next - q
+        # Before the first sample: tau(-1) = tau_0 + tau_ff(0), the leg at rest (dy = du = 0).
+        tau_prev = taus[k - 1] if k else np.array(params.tau_0) + ff
+        ff_prev = ffs[k - 1] if k else ff
+        low, high = np.maximum(tau_prev - rate, -tau_max), np.minimum(tau_prev + rate, tau_max)
+        for i in range(3):
+            model = mpc.models[i]
+            y_past = np.array([ys[max(k - j, 0), i] for j in range(model.na + 1)])
+            # u = tau - tau_ff; before the start u(-1) = tau_0 (and no increments).
+            u_hist = [us[k - 1 - j, i] if k - 1 - j >= 0 else params.tau_0[i] for j in range(model.nb + 1)]
+            change = ff[i] - ff_prev[i]
+            du, active = mpc_reference_step(model, y_past, np.array(u_hist), -E_star[i], mpc.horizon, mpc.moves,
+                                            mpc.mpc_weight_error[i], mpc.mpc_weight_input[i],
+                                            mpc.mpc_weight_increment[i], -tau_max[i] - ff[i], tau_max[i] - ff[i],
+                                            -rate[i] - change, rate[i] - change, rate[i])
+            mpc_ref[k, i] = np.clip(ff[i] + u_hist[0] + du, low[i], high[i])
+            actives[k, i] = bool(active)
+        # Mode 2 (Kd = 0, unit-gain PPC): the accumulated part tau(k-1) - tau_ff(k-1) (tau_0 at the start).
+        accumulated = taus[k - 1] - ffs[k - 1] if k else np.array(params.tau_0)
+        eps_prev = eps[k - 1] if k else eps[k]
+        tau2 = accumulated + np.array(params.Kp) * (eps[k] - eps_prev) + np.array(params.Ki) * eps[k] - E_star + ff
+        mode2[k] = np.clip(np.clip(tau2, -tau_max, tau_max), low, high)
+        us[k] = taus[k] - ff
+        x_plant = np.asarray(sea_step()(x_plant, tau, p_plant)).ravel()
+    return taus, mpc_ref, mode2, fallback.astype(bool), actives.astype(bool)
+
+
+@pytest.fixture(scope="module")
+def exo_mpc_small(exo_models):
+    from controller_fmu.exo_mpc import ExoMpcParameters
+
+    # The shipped N = 40, M = 3; a small w_u makes the input weight count; dtau_max = 0.2 N.m per sample
+    # makes the rate bound act while the torque builds up.
+    return ExoMpcParameters(horizon=40, moves=3, dtau_max=(0.2, 0.2, 0.2), mpc_weight_input=(1e-5, 1e-5, 1e-5),
+                            models=exo_models)
+
+
+def test_exo_mode3_torque_is_the_per_joint_mpc_reference(exo_mpc_small):
+    """Mode 3's torque equals, joint by joint and sample by sample, the reference MPC on the joint's
+    ARX model (prediction by Eq. 1 with the held perturbation, exact QP, nonzero w_e, w_u, w_du) with the
+    feed-forward added, along 150 samples of the gait on the SEA leg."""
+    taus, mpc_ref, _, fallback, actives = exo_mode3_against_reference(exo_mpc_small, 150)
+    assert not fallback.any(), f"a joint's QP was rejected at samples {np.flatnonzero(fallback.any(axis=1))}"
+    assert actives.sum() >= 5, "the bounds must act at some samples, else they are not checked"
+    scale = np.abs(mpc_ref).max()
+    # 1e-8 of the torque's range: the same active set solved by qrqp (its tolerances 1e-8 on the scaled
+    # problem) and by the reference's KKT system.
+    assert_allclose(taus / scale, mpc_ref / scale, rtol=0, atol=1e-8,
+                    err_msg="mode 3's torque is not the per-joint MPC reference (joint prediction, QP or bounds)")
+
+
+def test_exo_mode3_fallback_is_mode2_clipped(exo_mpc_small):
+    """With qrqp capped at one iteration some joints' QPs are rejected: there the torque equals mode 2's
+    (PID + feed-forward + PPC, continuing from the applied torque), clipped to |tau| <= tau_max and to
+    the rate bound around tau(k-1); elsewhere it is the MPC reference's."""
+    capped = dataclasses.replace(exo_mpc_small, max_iter=1)
+    taus, mpc_ref, mode2, fallback, _ = exo_mode3_against_reference(capped, 150)
+    assert fallback.sum() >= 10, "the fallback must act at several samples, else this test shows nothing"
+    held = np.vstack([np.zeros((1, 3)), taus[:-1]])
+    # 1e-10 N.m: the same sums in the law and here (torques O(10) N.m).
+    assert_allclose(taus[fallback], mode2[fallback], rtol=0, atol=1e-10,
+                    err_msg="mode 3's fallback torque is not mode 2's torque clipped to the bounds")
+    assert np.sum(np.abs(mode2[fallback] - held[fallback]) > 1e-3) >= 5, "mode 2 must differ from tau(k-1)"
+    assert (~fallback).sum() >= 10, "and accepted at several, so that both branches are seen"
+    # Accepted after one iteration: the acceptance test's 1e-6, relative to 1 + the rate bound (N.m).
+    assert_allclose(taus[~fallback], mpc_ref[~fallback], rtol=0, atol=1e-6 * (1 + 0.2),
+                    err_msg="an accepted QP solution of mode 3 is not the reference's")
