@@ -125,7 +125,7 @@ def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo
 # --- closed loop: controller against the reference at every sample -------------------------------
 
 
-def reference_reference_signal(steps):
+def step_and_sine(steps):
     """A step to 1 with a 20 Hz sine on top from sample 60 on: both a large move and tracking."""
     k = np.arange(steps + 1)
     return 1.0 + np.where(k >= 60, 0.3 * np.sin(2 * np.pi * 20.0 * k * 5e-4), 0.0)
@@ -172,7 +172,7 @@ CASES = {
     "N10_M3_free": (PLANT, 10, 3, 2.0, 0.05, 0.01, np.inf, np.inf, False),
     "N5_M5_free": (PLANT, 5, 5, 1.0, 0.02, 0.05, np.inf, np.inf, False),
     "N10_M10_free": (PLANT, 10, 10, 1.0, 0.01, 0.02, np.inf, np.inf, False),
-    # u_max = 1.2 holds y near 0.5 of the step to 1: the u bound is active at every sample.
+    # u_max = 1.2 holds y near 0.5 of the step to 1: du_max then u_max is active at every sample.
     "N5_M3_bounds": (EXAMPLE2_NOMINAL, 5, 3, 1.0, 0.02, 0.01, 1.2, 0.15, False),
     # u_max = 3.5 lets y track (steady u about 2.2 to 2.9); du_max is active on the way up.
     "N10_M3_bounds": (EXAMPLE2_NOMINAL, 10, 3, 1.0, 0.03, 0.005, 3.5, 0.15, False),
@@ -183,8 +183,8 @@ CASES = {
 
 @pytest.mark.parametrize("case", CASES)
 def test_mpc_first_move_matches_numpy_reference_along_a_closed_loop(case):
-    """u(k) of MpcController (Example 2's nominal model, on Eq. 29's plant) equals the first move of
-    the reference QP at every sample: prediction by Eq. 1 over N > 1 samples, all three weights
+    """u(k) of MpcController on Eq. 29's plant (nominal model exact, or Example 2's) equals the first
+    move of the reference QP at every sample: prediction by Eq. 1 over N > 1 samples, all three weights
     nonzero, bounds on u and du inactive ("free") or active; with ppc the target is moved by E*(k+1)
     of Eq. 22-23 on the closed-form funnel."""
     nominal, N, M, w_e, w_u, w_du, u_max, du_max, ppc = CASES[case]
@@ -193,7 +193,7 @@ def test_mpc_first_move_matches_numpy_reference_along_a_closed_loop(case):
                         du_max=du_max, ppc=ppc)
     steps = 120
     u, expected, fallback, n_active, _ = run_against_reference(params, mpc, nominal, PLANT, steps,
-                                                               reference_reference_signal(steps))
+                                                               step_and_sine(steps))
     assert not fallback.any(), f"the QP was rejected at samples {np.flatnonzero(fallback)}"
     if np.isfinite(u_max):
         assert n_active >= 5, "bounds must be active at several samples, else this case shows nothing"
@@ -209,13 +209,14 @@ def test_mpc_first_move_matches_numpy_reference_along_a_closed_loop(case):
 
 
 def test_ppc_moves_the_target_by_the_desired_next_error():
-    """With ppc the MPC's target is y_d(k+1) - E*(k+1): the reference with E* = 0 does not match the
-    MPC-PPC run, while the reference with the closed-form E* does (the test above); so E* enters."""
+    """With ppc the MPC's target is y_d(k+1) - E*(k+1), E* of Eq. 22-23 on the closed-form funnel: the
+    MPC-PPC run matches the reference with that target, and its first move (same past as without PPC:
+    at rest) differs from the reference's with E* = 0, so the match is not the MPC part alone."""
     N, M, w_e, w_u, w_du = 5, 3, 1.0, 0.02, 0.01
     params = law_parameters(Law.OSAC_PPC, 200.0)
     mpc = MpcParameters(horizon=N, moves=M, weight_error=w_e, weight_input=w_u, weight_increment=w_du, ppc=True)
     steps = 40
-    y_ref = reference_reference_signal(steps)
+    y_ref = step_and_sine(steps)
     u, with_e_star, *_ = run_against_reference(params, mpc, EXAMPLE2_NOMINAL, PLANT, steps, y_ref)
     _, without, *_ = run_against_reference(params, dataclasses.replace(mpc, ppc=False), EXAMPLE2_NOMINAL, PLANT,
                                            steps, y_ref)
@@ -223,7 +224,7 @@ def test_ppc_moves_the_target_by_the_desired_next_error():
     # As above: same active set, qrqp's 1e-8.
     assert_allclose(u / scale, with_e_star / scale, rtol=0, atol=1e-8,
                     err_msg="MPC-PPC's u(k) is not the reference with target y_d(k+1) - E*(k+1)")
-    # The u-sequences differ by far more than that from the first sample (E*(1) is O(1) here).
+    # E*(1) is O(1) here: the first moves with and without it differ by far more than that tolerance.
     assert np.abs(u[0] - without[0]) > 1e-3 * scale
 
 
@@ -240,7 +241,7 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
     mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02, max_iter=max_iter)
     steps = 60
     u, expected, fallback, _, eq24 = run_against_reference(params, mpc, nominal, PLANT, steps,
-                                                           reference_reference_signal(steps), with_eq24=True)
+                                                           step_and_sine(steps), with_eq24=True)
     accepted = ~fallback
     assert fallback.sum() >= 40, "the fallback must act at many samples, else this test shows nothing"
     # 1e-12: Eq. 24 in incremental (law) and positional (numpy) form differ by round-off; clipping is exact.
