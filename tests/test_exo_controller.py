@@ -23,6 +23,7 @@ from controller_fmu.nominal_model import TABLE1, NominalModel
 from orchestration.paper.stability import exo_loop, operating_points
 from plant_fmu.sea_model import sea_lagrange
 from plant_fmu.sea_parameters import TABLE_1, JointParameters, LinkParameters
+from reference_funnel import exo_desired_next_errors, funnel_closed_form
 
 NO_LIMIT = (1e9, 1e9, 1e9)
 T = 1e-3
@@ -121,24 +122,6 @@ def test_reference_option_evaluates_eq31_along_the_reference():
         assert_allclose(tau_ff[k] - tau_pid[k], eq31_lhs(q, dq, ddq, ddq, TABLE1), rtol=0, atol=1e-10)
 
 
-def numpy_desired_errors(params, inputs):
-    """E*(k+1) per sample from Eq. 5-7 and 15-23 written here in numpy (the funnel's factors move)."""
-    qT = np.array(params.ppc_q) * params.T
-    kappa, rho_inf = np.array(params.kappa), np.array(params.rho_inf)
-    rho, chi_u, chi_l = np.array(params.rho_0), np.array(params.chi_upper_0), np.array(params.chi_lower_0)
-    out = []
-    for w in inputs:
-        e = w[0:3] - w[12:15]
-        assert np.all((chi_l * rho + e > 0) & (chi_u * rho - e > 0)), "the case is meant to stay inside"
-        theta = (chi_l * rho + e) / (chi_u * rho - e)
-        s = theta - 1.0
-        rho, chi_u, chi_l = (kappa * rho_inf + (1 - kappa) * rho, kappa + (1 - kappa) * chi_u,
-                             kappa + (1 - kappa) * chi_l)
-        Theta = (1.0 - qT) * theta + qT - qT * np.sign(s)
-        out.append((chi_u * Theta - chi_l) * rho / (Theta + 1.0))
-    return np.array(out)
-
-
 # A funnel with lopsided, moving bounds and a fast rate, so that Eq. 6-7 matter within the case.
 MOVING_FUNNEL = dict(kappa=(0.05, 0.02, 0.1), rho_0=(0.5, 0.4, 0.3), rho_inf=(0.1, 0.1, 0.1),
                      chi_upper_0=(2.0, 1.5, 1.0), chi_lower_0=(1.0, 3.0, 0.5))
@@ -146,22 +129,28 @@ MOVING_FUNNEL = dict(kappa=(0.05, 0.02, 0.1), rho_0=(0.5, 0.4, 0.3), rho_inf=(0.
 
 @pytest.mark.parametrize("form", list(PpcForm), ids=lambda f: f.name)
 def test_ppc_part_as_printed_and_as_target_shift(form):
-    """tau(mode 2) - tau(mode 1): -E* accumulated with unit gain (Eq. 34-35, as printed), or the accumulated
-    -(Kp dE* + Ki E*) of the target-shift option; E* from the funnel in numpy. Kd is nonzero to show that the
-    derivative term does not see E*."""
+    """tau(mode 2) - tau(mode 1): -E* accumulated with unit gain (Eq. 34-35, as printed), +E* (the opposite-sign
+    option), or the accumulated -(Kp dE* + Ki E*) of the target-shift option, per joint, with E*(k+1) from the
+    independent numpy funnel (Eq. 5-7 in closed form, 16-18, 22-23; tests/reference_funnel.py) at the measured
+    e(k), not from the law's diagnostic; the diagnostic is then checked against it too. Kd is nonzero to show that
+    the derivative term does not see E*."""
     params = ExoControllerParameters(mode=ExoMode.PID_FF, Kd=(7.0, 3.0, 1.0), tau_max=NO_LIMIT, ppc_form=form,
                                      ppc_q=(100.0, 50.0, 200.0), **MOVING_FUNNEL)
     inputs = random_inputs(seed=7)
     tau_1, _ = run_law(params, inputs)
     tau_2, diags = run_law(dataclasses.replace(params, mode=ExoMode.PID_FF_PPC), inputs)
-    E = numpy_desired_errors(params, inputs)
+    e = inputs[:, 0:3] - inputs[:, 12:15]  # e(k) = q_ref(k) - q(k) per joint
+    E = exo_desired_next_errors(params, e)
     Kp, Ki = np.array(params.Kp), np.array(params.Ki)
     E_prev = np.vstack([E[:1], E[:-1]])
     increments = {PpcForm.UNIT_GAIN: -E, PpcForm.OPPOSITE_SIGN: E,
                   PpcForm.TARGET_SHIFT: -(Kp * (E - E_prev) + Ki * E)}[form]
     # 1e-9 N.m: differences of two O(100) N.m torques, each summed in another order.
-    assert_allclose(tau_2 - tau_1, np.cumsum(increments, axis=0), rtol=0, atol=1e-9)
-    assert_allclose(np.array([diagnostic(d, "E_star") for d in diags]), E, rtol=0, atol=1e-14)
+    assert_allclose(tau_2 - tau_1, np.cumsum(increments, axis=0), rtol=0, atol=1e-9,
+                    err_msg=f"{form.name}: the PPC torque against E* of the numpy funnel")
+    # 1e-14 rad: E* is O(0.1) rad; the recursion and the closed form differ by round-off.
+    assert_allclose(np.array([diagnostic(d, "E_star") for d in diags]), E, rtol=0, atol=1e-14,
+                    err_msg="the law's E_star diagnostic against E* of the numpy funnel")
 
 
 def test_funnel_bounds_follow_eq5_to_7_per_joint():
@@ -169,9 +158,8 @@ def test_funnel_bounds_follow_eq5_to_7_per_joint():
     inputs = random_inputs(n=60)
     _, diags = run_law(params, inputs)
     k = np.arange(len(inputs))[:, None]
-    decay = (1 - np.array(params.kappa)) ** k
-    rho = np.array(params.rho_inf) + (np.array(params.rho_0) - np.array(params.rho_inf)) * decay
-    chi_u, chi_l = 1 + (np.array(params.chi_upper_0) - 1) * decay, 1 + (np.array(params.chi_lower_0) - 1) * decay
+    rho, chi_u, chi_l = funnel_closed_form(np.array(params.kappa), np.array(params.rho_0), np.array(params.rho_inf),
+                                           np.array(params.chi_upper_0), np.array(params.chi_lower_0), k)
     # 1e-14 rad: a recursion of 60 steps against the closed form.
     assert_allclose([diagnostic(d, "bound_upper") for d in diags], chi_u * rho, rtol=0, atol=1e-14)
     assert_allclose([diagnostic(d, "bound_lower") for d in diags], -chi_l * rho, rtol=0, atol=1e-14)

@@ -3,8 +3,6 @@ derivation."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -15,6 +13,8 @@ from controller_fmu.siso_laws import Law, SisoLawParameters
 from plant_fmu.arx import ArxModel, ArxPlant
 from orchestration.paper.closed_loop import simulate_siso
 from orchestration.paper.examples import FUNNEL, PLANT, REFERENCES, ZERO_FUNNEL, step_reference
+from reference_funnel import funnel_closed_form, siso_desired_next_error, siso_desired_next_errors
+
 
 def sine_reference():
     """The visible sine of Example 1's variant (10 Hz): the printed sin(2e-5 t) hardly moves in a run."""
@@ -32,9 +32,10 @@ def test_one_step_property(law, q, reference):
     achieved_next_error = run["e"][1:]
     # 1e-12: values are O(1) and each sample adds a handful of round-offs of 1e-16.
     assert_allclose(achieved_next_error, run["E_star"][:-1], rtol=0, atol=1e-12)
-    expected = np.array([numpy_desired_next_error(law, params, e_k, k) for k, e_k in enumerate(run["e"][:-1])])
-    # 1e-12: the same formula in numpy on the closed-form funnel; O(1) values.
-    assert_allclose(achieved_next_error, expected, rtol=0, atol=1e-12)
+    expected = siso_desired_next_errors(law, params, run["e"][:-1])
+    # 1e-12: Eq. 22-23 in numpy on the closed-form funnel (tests/reference_funnel.py); O(1) values.
+    assert_allclose(achieved_next_error, expected, rtol=0, atol=1e-12,
+                    err_msg="achieved e(k+1) against E*(k+1) of the numpy funnel")
 
 
 def test_funnel_is_eq5_to_7_in_closed_form_and_both_factors_tend_to_one():
@@ -44,7 +45,8 @@ def test_funnel_is_eq5_to_7_in_closed_form_and_both_factors_tend_to_one():
     params = SisoLawParameters(law=Law.OSAC_PPC, funnel=funnel)
     run = simulate_siso(SisoController(PLANT, params), ArxPlant(PLANT), np.ones(2001))
     k = np.arange(2000)
-    rho, chi_u, chi_l = funnel_closed_form(funnel, k)
+    rho, chi_u, chi_l = funnel_closed_form(funnel.kappa, funnel.rho_0, funnel.rho_inf, funnel.chi_upper_0,
+                                           funnel.chi_lower_0, k)
     # 1e-12 relative: the recursion and the power differ by a few round-offs per sample, each shrinking.
     assert_allclose(run["rho"], rho, rtol=1e-12, atol=0)
     assert_allclose(run["bound_upper"], chi_u * rho, rtol=1e-12, atol=0)
@@ -89,42 +91,15 @@ def test_osac_ppc_with_zero_funnel_is_osac():
 # --- independent derivation: positional form, closed-form funnel, written in plain numpy ---------
 
 
-def funnel_closed_form(f, k):
-    """Eq. 5-7 solved: rho_k = rho_inf + (rho_0 - rho_inf)(1 - kappa)^k, chi_k = 1 + (chi_0 - 1)(1 - kappa)^k."""
-    decay = (1.0 - f.kappa) ** k
-    return (f.rho_inf + (f.rho_0 - f.rho_inf) * decay, 1.0 + (f.chi_upper_0 - 1.0) * decay,
-            1.0 + (f.chi_lower_0 - 1.0) * decay)
-
-
-def numpy_desired_next_error(law, params, e, k):
-    """E*(k+1) of Eq. 22-23 from e(k): theta(k) on the funnel of k, E*(k+1) on the funnel of k+1
-    (closed form of Eq. 5-7); Nguyen's sliding variable is Eq. 13's (1/b) ln(a theta); 0 for OSAC."""
-    if law is Law.OSAC:
-        return 0.0
-    qT = params.q * params.T
-    rho, chi_u, chi_l = funnel_closed_form(params.funnel, k)
-    rho_next, chi_u_next, chi_l_next = funnel_closed_form(params.funnel, k + 1)
-    theta = (chi_l * rho + e) / (chi_u * rho - e)
-    assert theta > 0, "the runs used here stay inside the funnel"
-    if law is Law.NGUYEN2017:
-        s = math.log(params.shape_a * theta) / params.shape_b
-        s_next = (1 - qT) * s - qT * np.sign(s)
-        Theta = math.exp(params.shape_b * s_next) / params.shape_a
-    else:
-        s = theta - 1.0
-        Theta = 1.0 + (1 - qT) * s - qT * np.sign(s)
-    return (chi_u_next * Theta - chi_l_next) * rho_next / (Theta + 1)
-
-
 def numpy_law(law, model, params, y_hist, u_hist, y_ref, y_ref_next, k):
     """u(k) by the positional form of Eq. 24/28 with zeta_hat(k+1) = zeta(k).
 
     ``y_hist = [y(k), y(k-1), ...]`` (at least na+1 values), ``u_hist = [u(k-1), u(k-2), ...]``
-    (at least nb values). E*(k+1) by :func:`numpy_desired_next_error`.
+    (at least nb values). E*(k+1) from the reference funnel (tests/reference_funnel.py).
     """
     a, b = np.array(model.a), np.array(model.b)
     na, nb = len(a), len(b)
-    E_star = numpy_desired_next_error(law, params, y_ref - y_hist[0], k)
+    E_star = siso_desired_next_error(law, params, y_ref - y_hist[0], k)
     zeta_k = y_hist[0] + a @ y_hist[1 : na + 1] - b @ u_hist[:nb]
     # y_hat(k+1) = c + b_1 u(k): everything but the b_1 u(k) term.
     c = -a @ y_hist[:na] + b[1:] @ u_hist[: nb - 1] + zeta_k
@@ -187,7 +162,8 @@ def test_evaluate_is_repeatable_and_commit_advances():
 
 @pytest.mark.parametrize("orders", ((1, 1), (1, 3), (3, 1), (4, 4)))
 def test_one_step_property_for_any_orders(orders):
-    """Orders 1 and mixed orders build and keep the one-step property (state sizes included)."""
+    """Orders 1 and mixed orders build and keep the one-step property (state sizes included): the achieved
+    e(k+1) equals E*(k+1) of the numpy funnel (Eq. 5-7, 16-18, 22-23), not only the law's own E* diagnostic."""
     na, nb = orders
     rng = np.random.default_rng(na * 10 + nb)
     model = ArxModel(tuple(rng.uniform(-0.2, 0.2, na)), (1.0,) + tuple(rng.uniform(-0.3, 0.3, nb - 1)))
@@ -195,3 +171,6 @@ def test_one_step_property_for_any_orders(orders):
     run = simulate_siso(SisoController(model, params), ArxPlant(model), sine_reference())
     # 1e-12: exact model; round-off only.
     assert_allclose(run["e"][1:], run["E_star"][:-1], rtol=0, atol=1e-12)
+    # 1e-12: the same equations in numpy on the closed-form funnel; O(1) values.
+    assert_allclose(run["e"][1:], siso_desired_next_errors(Law.OSAC_PPC, params, run["e"][:-1]), rtol=0,
+                    atol=1e-12, err_msg="achieved e(k+1) against E*(k+1) of the numpy funnel")
