@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run build paper test bench docs clean
+.PHONY: run build paper test bench docs pin-metrics clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "Python >= 3.10 is required, found " + sys.version.split()[0])'
@@ -32,6 +32,11 @@ bench: $(STAMP)
 docs: build
 	$(BIN)/ppc-cosim paper --out build/docs-paper --docs docs
 	$(BIN)/ppc-cosim bench --docs docs
+
+# The key metrics that tests/test_paper_examples.py pins (tests/data/paper_metrics.json), from a fresh paper run.
+pin-metrics: build
+	$(BIN)/ppc-cosim paper --out build/pin-metrics
+	$(BIN)/python -m tests.paper_metrics build/pin-metrics
 
 clean:
 	rm -rf $(VENV) build results fmus/*.fmu fmus/pythonfmu
