@@ -22,6 +22,7 @@ from orchestration.paper.example12_claims import (example12_claims, iae, oversho
 from orchestration.paper.examples import (EXAMPLE2_NOMINAL, PLANT, eq29_readings_table, eq29_sign_readings,
                                           paper_runs)
 from orchestration.paper.report import simulate_paper_run
+from paper_metrics import check_paper_metrics
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -187,6 +188,9 @@ def test_claim_measures_on_known_signals():
 
 
 def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
+    """`ppc-cosim paper` writes every figure and table in its format, and its key metrics (Examples 1-2 per
+    run, Example 3 per controller and joint) are the pinned ones of tests/data/paper_metrics.json, at the
+    tolerances of tests/paper_metrics.py (regenerate with `make pin-metrics`)."""
     docs = tmp_path / "docs_copy"
     shutil.copytree(DOCS, docs)
     assert main(["paper", "--out", str(tmp_path), "--fmus", str(native_fmus), "--docs", str(docs)]) == 0
@@ -241,6 +245,8 @@ def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
         for name, old, new in zip(block_names(committed), blocks(committed), blocks(fresh)):
             if name in PAPER_BLOCKS:
                 assert row_labels(new) == row_labels(old), f"{page.name}: block {name} is stale: run make docs"
+    # The numbers themselves, not only their formats: the same run against the pinned values.
+    check_paper_metrics(tmp_path)
 
 
 def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tuple[int, ...],
