@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run build paper test bench docs pin-metrics clean
+.PHONY: run build paper test bench docs pin-metrics mutate clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "Python >= 3.10 is required, found " + sys.version.split()[0])'
@@ -22,11 +22,17 @@ paper: $(STAMP)
 	$(BIN)/ppc-cosim paper
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	@start=$$(date +%s); $(BIN)/python -m pytest -q -m "not slow"; status=$$?; \
+	echo "make test: $$(( $$(date +%s) - start )) s wall time"; exit $$status
 
 bench: $(STAMP)
 	$(BIN)/ppc-cosim bench
 	$(BIN)/python -m pytest -q -m slow
+
+# Mutation testing of the laws, the plant and the master (tests/mutate.py: the known bugs and a sample of
+# generated mutants; --sample all for every one).
+mutate: $(STAMP)
+	$(BIN)/python tests/mutate.py
 
 # The measured tables of docs/, from fresh runs (the bench's figures depend on the machine and its load).
 docs: build

@@ -4,8 +4,9 @@ Remark 1 of Zhang et al. (2025): the linear part of the PPC law may be any
 model-based controller that keeps the error small, while the nonlinear part keeps
 the funnel. Here the linear part is a linear MPC on the nominal ARX model of
 Eq. 1-2, in the increments of the one-step-ahead law (so offset-free against a
-constant perturbation, like Eq. 24), and the PPC part moves its target by the
-desired next error E*(k+1), as Eq. 24 does for the one-step-ahead law.
+constant perturbation, like Eq. 24, as long as w_u = 0: an input weight penalises u
+itself and trades a steady error for a smaller u), and the PPC part moves its target
+by the desired next error E*(k+1), as Eq. 24 does for the one-step-ahead law.
 
 Problem at sample k (decisions ``du(k), ..., du(k+M-1)``, u held after them)::
 

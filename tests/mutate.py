@@ -44,7 +44,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "controller_fmu/siso_laws.py": ("tests/test_siso_laws.py",),
     "controller_fmu/mpc_laws.py": ("tests/test_mpc_laws.py", "tests/test_mpc_reference.py"),
     "controller_fmu/exo_laws.py": ("tests/test_exo_controller.py",),
-    "controller_fmu/exo_mpc.py": ("tests/test_mpc_reference.py",),
+    "controller_fmu/exo_mpc.py": ("tests/test_mpc_reference.py", "tests/test_exo_controller.py"),
     "plant_fmu/arx.py": ("tests/test_siso_laws.py", "tests/test_mpc_laws.py"),
     "plant_fmu/sea_model.py": ("tests/test_sea_model.py", "tests/test_sea_reference.py"),
     "orchestration/master.py": ("tests/test_orchestration.py", "tests/test_engine_api.py"),
@@ -78,6 +78,16 @@ KNOWN_BUGS: tuple[KnownBug, ...] = (
              "        dys.append(dy_next)\n", ""),
     KnownBug("MPC: the fallback holds u(k-1) instead of the clipped Eq. 24 increment", "controller_fmu/mpc_laws.py",
              "u_fb = ca.fmin(ca.fmax(u_prev + du_fallback, -u_max), u_max)", "u_fb = u_prev"),
+    KnownBug("exoskeleton MPC: the fallback holds the torque instead of taking mode 2's", "controller_fmu/exo_mpc.py",
+             'z[0], pieces["tau_pid"][i])', "z[0], tau_1[i])"),
+    KnownBug("funnel: the bound factors swapped in the error ratio of Eq. 15", "controller_fmu/funnel.py",
+             "    numerator = chi_lower * rho + e\n    denominator = chi_upper * rho - e\n",
+             "    numerator = chi_upper * rho + e\n    denominator = chi_lower * rho - e\n"),
+    KnownBug("funnel: Eq. 6-7 update each bound factor from the other", "controller_fmu/funnel.py",
+             "kappa + (1.0 - kappa) * chi_upper,\n            kappa + (1.0 - kappa) * chi_lower)",
+             "kappa + (1.0 - kappa) * chi_lower,\n            kappa + (1.0 - kappa) * chi_upper)"),
+    KnownBug("master: a feedthrough component's outputs read before its inputs are set", "orchestration/master.py",
+             "for op in c.feed + c.fetch]", "for op in c.fetch + c.feed]"),
 )
 
 

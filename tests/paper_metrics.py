@@ -16,8 +16,8 @@ build/pin-metrics``. ``python -m tests.paper_metrics DIR --check`` compares DIR 
 What is pinned
 --------------
 * Examples 1-2, per run (key ``group / run``): IAE, TV_u, max_abs_e, inside_fraction (null for the run without a
-  funnel) and the number of samples the metrics cover (fewer for a run that diverged). ``metrics.csv`` prints 4
-  significant digits, so these are pinned as printed: a change is seen once it moves the 4th digit.
+  funnel) and the number of samples the metrics cover (fewer for a run that diverged), at full precision from
+  ``metrics.csv``.
 * Example 3, per controller and joint (key ``controller / joint``): RMS_e, max_abs_e (deg), IAE (deg s),
   inside_fraction and the number of samples, at full precision from the scenario's ``metrics.json``.
 
@@ -27,8 +27,7 @@ The runs are deterministic: on one machine they give the same bits. On another (
 the native FMUs) round-off moves them by far less than 1e-9 relative, so values compare at 1e-6 relative: room
 for round-off, none for a change of a law, a parameter or a scenario. An inside fraction counts samples; one
 sample that sits on a funnel bound may flip with round-off, so it compares within one sample (1.5/samples: one
-flipped sample passes, two fail), plus one unit of the 4th printed digit for Examples 1-2. Sample counts compare
-exactly.
+flipped sample passes, two fail). Sample counts compare exactly.
 """
 
 from __future__ import annotations
@@ -55,8 +54,6 @@ EXAMPLE3_VALUES = ("RMS_e", "max_abs_e", "IAE")
 
 # 1e-6 relative: round-off on another machine moves these by far less; any change of a law or parameter more.
 RTOL = 1e-6
-# One unit of the 4th significant digit of an inside fraction in (0.1, 1] as metrics.csv prints it.
-PRINTED_FRACTION_UNIT = 1e-4
 
 
 def _number(cell: str) -> float | None:
@@ -116,7 +113,7 @@ def check_paper_metrics(out_dir: Path, path: Path = PINNED) -> None:
     pinned = json.loads(Path(path).read_text())
     found = read_paper_metrics(out_dir)
     problems = []
-    for section, printed in (("examples_1_2", True), ("example_3", False)):
+    for section, names in (("examples_1_2", EXAMPLES12_VALUES), ("example_3", EXAMPLE3_VALUES)):
         want, got = pinned[section], found[section]
         for key in sorted(set(want) ^ set(got)):
             problems.append(f"{section} {key}: {'pinned, not found' if key in want else 'found, not pinned'}")
@@ -125,11 +122,11 @@ def check_paper_metrics(out_dir: Path, path: Path = PINNED) -> None:
             if want[key]["samples"] != got[key]["samples"]:
                 problems.append(f"{where}: samples pinned {want[key]['samples']}, found {got[key]['samples']}")
                 continue
-            for metric in (EXAMPLES12_VALUES if printed else EXAMPLE3_VALUES):
+            for metric in names:
                 problems.append(_compare(where, metric, want[key][metric], got[key][metric], RTOL, 0.0))
             # One sample's share (a sample on a bound may flip) and half a sample more, so that one flipped
-            # sample is not decided by the fraction's own round-off; plus a printed digit for Examples 1-2.
-            atol = 1.5 / want[key]["samples"] + (PRINTED_FRACTION_UNIT if printed else 0.0)
+            # sample is not decided by the fraction's own round-off.
+            atol = 1.5 / want[key]["samples"]
             problems.append(_compare(where, "inside_fraction", want[key]["inside_fraction"],
                                      got[key]["inside_fraction"], 0.0, atol))
     problems = [p for p in problems if p]

@@ -330,11 +330,12 @@ COLUMNS = ("group", "figures", "run") + METRIC_NAMES + ("delta", "theorem1", "lo
                                                       "fmu_max_du")
 
 
-def _row(result: PaperResult) -> dict[str, str]:
+def _row(result: PaperResult, exact: bool) -> dict[str, str]:
+    """The table row of one run; ``exact``: the metrics in full (17 digits, for the csv), else to 4 digits."""
     row = {"group": result.run.group, "figures": GROUPS[result.run.group][0], "run": result.run.label}
     for name in METRIC_NAMES:
         value = result.metrics[name]
-        row[name] = "n/a" if math.isnan(value) else f"{value:.4g}"
+        row[name] = "n/a" if math.isnan(value) else (repr(float(value)) if exact else f"{value:.4g}")
     row["delta"] = f"{result.delta:.3g}"
     if result.theorem1_violations is None:
         row["theorem1"] = "n/a (no funnel)"
@@ -353,12 +354,12 @@ def _row(result: PaperResult) -> dict[str, str]:
 
 
 def write_tables(results: list[PaperResult], out_dir: Path) -> None:
-    """``metrics.csv`` and ``metrics.md`` with one row per run."""
-    rows = [_row(r) for r in results]
+    """``metrics.csv`` (the metrics in full) and ``metrics.md`` (to 4 digits) with one row per run."""
     with open(out_dir / "metrics.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS, lineterminator="\n")
         writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows(_row(r, exact=True) for r in results)
+    rows = [_row(r, exact=False) for r in results]
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(row[c] for c in COLUMNS) + " |" for row in rows]
     (out_dir / "metrics.md").write_text(
