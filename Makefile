@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 # Mutation testing of the laws, the plant and the master (tests/mutate.py: the known bugs and a sample of
-# generated mutants; --sample all for every one).
+# generated mutants; python tests/mutate.py --help for the other choices, e.g. --sample all).
 mutate: $(STAMP)
 	$(BIN)/python tests/mutate.py
 

@@ -140,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=5000, help="steps timed per law (default: 5000)")
     bench.add_argument("--docs", metavar="DIR", help="also fill the benchmark table of the pages in DIR (docs)")
     bench.add_argument("--quick", action="store_true",
-                       help="the short form: one horizon per MPC, the native co-simulation once, no pythonfmu twins")
+                       help="the short form: one horizon per MPC over 0.5 s closed loops, the native co-simulation once, "
+                            "no pythonfmu twins")
     bench.set_defaults(handler=_bench)
     return parser
 

@@ -5,12 +5,13 @@ A mutant is one small change of one target module (an operator, a comparison, a 
 something no test checks. Two kinds are run:
 
 - the **known bugs** of :data:`KNOWN_BUGS`, realistic mistakes written by hand (each must be
-  caught, and the table prints the first test that catches it);
+  caught; the report lists every test that catches it);
 - a seeded sample of **generated mutants** per target module (:data:`TARGETS`), from every
   site of the operators in :class:`_Sites`.
 
-Each mutant runs in its own copy of the project (git's files only), ahead of any installed
-copy on ``sys.path``, with the target's test files and ``-x``. Usage::
+Mutants run in copies of the project (git's files only; one per job, each mutant applied and
+then undone), ahead of any installed copy on ``sys.path``, against the target's test files
+(``-x`` for a generated mutant). Usage::
 
     python tests/mutate.py                  # known bugs + 12 generated mutants per module
     python tests/mutate.py --sample 0       # the known bugs only
@@ -30,15 +31,17 @@ import dataclasses
 import os
 import random
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Target module -> the test files that verify it (fast tier: none of them builds an FMU per test).
+#: Target module -> the test files that verify it (the fast tier; the master's build the FMUs once per run).
 TARGETS: dict[str, tuple[str, ...]] = {
     "controller_fmu/funnel.py": ("tests/test_siso_laws.py", "tests/test_exo_controller.py"),
     "controller_fmu/siso_laws.py": ("tests/test_siso_laws.py",),
@@ -80,7 +83,7 @@ KNOWN_BUGS: tuple[KnownBug, ...] = (
              "u_fb = ca.fmin(ca.fmax(u_prev + du_fallback, -u_max), u_max)", "u_fb = u_prev"),
     KnownBug("exoskeleton MPC: the fallback holds the torque instead of taking mode 2's", "controller_fmu/exo_mpc.py",
              'z[0], pieces["tau_pid"][i])', "z[0], tau_1[i])"),
-    KnownBug("funnel: the bound factors swapped in the error ratio of Eq. 15", "controller_fmu/funnel.py",
+    KnownBug("funnel: the bound factors swapped in the error ratio of Eq. 16", "controller_fmu/funnel.py",
              "    numerator = chi_lower * rho + e\n    denominator = chi_upper * rho - e\n",
              "    numerator = chi_upper * rho + e\n    denominator = chi_lower * rho - e\n"),
     KnownBug("funnel: Eq. 6-7 update each bound factor from the other", "controller_fmu/funnel.py",
@@ -220,9 +223,14 @@ def mutated_source(root: Path, mutant: Mutant) -> str:
 
 
 def known_bug_mutants() -> list[Mutant]:
+    """The known bugs as mutants; raises ValueError at once if one's text is not in its module exactly once."""
     mutants = []
     for bug in KNOWN_BUGS:
-        line = (ROOT / bug.path).read_text().split(bug.old)[0].count("\n") + 1
+        source = (ROOT / bug.path).read_text()
+        if source.count(bug.old) != 1:
+            raise ValueError(f"known bug {bug.name!r}: its text occurs {source.count(bug.old)} times in {bug.path}, "
+                             f"expected once (update KNOWN_BUGS)")
+        line = source.split(bug.old)[0].count("\n") + 1
         mutants.append(Mutant(bug.path, bug.name, line, bug=bug))
     return mutants
 
@@ -231,8 +239,11 @@ def known_bug_mutants() -> list[Mutant]:
 
 @dataclasses.dataclass
 class Outcome:
+    """``killed``: True if a test failed (or the tests timed out), False if all passed, None if the run
+    said nothing of the mutant (pytest stopped for another reason)."""
+
     mutant: Mutant
-    killed: bool
+    killed: bool | None
     reason: str
     seconds: float
 
@@ -247,12 +258,6 @@ def _project_copy(into: Path) -> Path:
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(source, target)
     return into
-
-
-def _failures(output: str) -> list[str]:
-    """The short summary's lines (``FAILED test - message``), or else the tail of the output."""
-    lines = [line for line in output.splitlines() if line.startswith(("FAILED ", "ERROR "))]
-    return lines or [" | ".join(output.strip().splitlines()[-3:])]
 
 
 def _environment(copy: Path) -> dict[str, str]:
@@ -274,16 +279,24 @@ def run_mutant(copy: Path, mutant: Mutant, timeout: float) -> Outcome:
         env = _environment(copy)
         command = [sys.executable, "-m", "pytest", "-q", "-rfE", "-p", "no:cacheprovider", "-m", "not slow",
                    *([] if mutant.bug else ["-x"]), *TARGETS[mutant.path]]
+        # A session of its own, so that a timeout also stops what the tests started (compilers, interpreters).
+        process = subprocess.Popen(command, cwd=copy, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                   text=True, start_new_session=True)
         try:
-            done = subprocess.run(command, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
+            output, _ = process.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
             return Outcome(mutant, True, f"timeout after {timeout:.0f} s", time.perf_counter() - start)
-        if done.returncode == 0:
-            return Outcome(mutant, False, "every test passed", time.perf_counter() - start)
-        failures = _failures(done.stdout)
-        if done.returncode not in (1, 2):
-            failures[0] = f"pytest exit code {done.returncode}: {failures[0]}"
-        return Outcome(mutant, True, "\n    ".join(failures), time.perf_counter() - start)
+        seconds = time.perf_counter() - start
+        if process.returncode == 0:
+            return Outcome(mutant, False, "every test passed", seconds)
+        # pytest's 1 is "tests failed"; 2 with failures listed is a module that no longer imports or collects.
+        failures = [line for line in output.splitlines() if line.startswith(("FAILED ", "ERROR "))]
+        if process.returncode in (1, 2) and failures:
+            return Outcome(mutant, True, "\n    ".join(failures), seconds)
+        tail = " | ".join(output.strip().splitlines()[-3:])
+        return Outcome(mutant, None, f"pytest exit code {process.returncode} and no failed test: {tail}", seconds)
     finally:
         target.write_text(original)
 
@@ -302,9 +315,12 @@ def _baseline_seconds(copy: Path, paths: set[str]) -> dict[str, float]:
 
 
 def choose(mutants: list[Mutant], sample: int | None, seed: int) -> list[Mutant]:
+    """``sample`` of one module's ``mutants`` (all for None), drawn from ``seed`` and the module's path: the
+    same mutants whichever other modules run."""
     if sample is None or sample >= len(mutants):
         return mutants
-    return sorted(random.Random(seed).sample(mutants, sample), key=lambda m: m.site)
+    generator = random.Random(seed + zlib.crc32(mutants[0].path.encode()))
+    return sorted(generator.sample(mutants, sample), key=lambda m: m.site)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -322,8 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     sample = None if args.sample == "all" else int(args.sample)
     modules = args.module or sorted(TARGETS)
     mutants = [m for m in known_bug_mutants() if m.path in modules]
-    for index, path in enumerate(modules):
-        mutants += choose(generated_mutants(path), sample, args.seed + index) if sample != 0 else []
+    for path in modules:
+        mutants += choose(generated_mutants(path), sample, args.seed) if sample != 0 else []
     if not mutants:
         print("no mutant to run")
         return 0
@@ -347,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
                 outcomes.append(outcome)
                 m = outcome.mutant
                 kind = "bug" if m.bug else "gen"
-                verdict = "killed " if outcome.killed else "SURVIVED"
+                verdict = {True: "killed ", False: "SURVIVED", None: "NO VERDICT"}[outcome.killed]
                 print(f"{verdict} {kind} {m.path}:{m.line} {m.label} ({outcome.seconds:.0f} s): {outcome.reason}",
                       flush=True)
     return report(outcomes)
@@ -358,16 +374,20 @@ def report(outcomes: list[Outcome]) -> int:
     generated = [o for o in outcomes if not o.mutant.bug]
     print()
     if bugs:
-        print(f"known bugs caught: {sum(o.killed for o in bugs)} of {len(bugs)}")
+        print(f"known bugs caught: {sum(o.killed is True for o in bugs)} of {len(bugs)}")
         for o in bugs:
-            print(f"  {o.mutant.label}: {o.reason if o.killed else 'NOT CAUGHT'}")
-    if generated:
-        killed = sum(o.killed for o in generated)
-        print(f"generated mutants killed: {killed} of {len(generated)} (score {killed / len(generated):.0%})")
-        for o in generated:
+            print(f"  {o.mutant.label}: {o.reason if o.killed else 'NOT CAUGHT: ' + o.reason}")
+    judged = [o for o in generated if o.killed is not None]
+    if judged:
+        killed = sum(o.killed for o in judged)
+        print(f"generated mutants killed: {killed} of {len(judged)} (score {killed / len(judged):.0%})")
+        for o in judged:
             if not o.killed:
                 print(f"  survivor {o.mutant.path}:{o.mutant.line}: {o.mutant.label}")
-    return 0 if all(o.killed for o in bugs) else 1
+    for o in generated:
+        if o.killed is None:
+            print(f"  no verdict {o.mutant.path}:{o.mutant.line}: {o.mutant.label}: {o.reason}")
+    return 0 if all(o.killed is True for o in bugs) else 1
 
 
 if __name__ == "__main__":

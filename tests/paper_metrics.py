@@ -71,7 +71,7 @@ def read_paper_metrics(out_dir: Path) -> dict:
             key = f"{row['group']} / {row['run']}"
             if key in examples12:
                 raise ValueError(f"{out_dir / 'metrics.csv'}: the run {key!r} appears twice")
-            # A diverged run's metrics cover the samples before diverged_at_s (printed to the sample).
+            # A diverged run's metrics cover the samples before diverged_at_s (in full in the csv).
             duration = float(row["diverged_at_s"]) if row["diverged_at_s"] else DURATION
             values = {name: _number(row[name]) for name in EXAMPLES12_VALUES + ("inside_fraction",)}
             examples12[key] = dict(values, samples=round(duration / T))

@@ -19,7 +19,8 @@ from controller_fmu.controller import MpcController
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_laws import Law
 from orchestration.paper.examples import EXAMPLE2_NOMINAL, PLANT, law_parameters
-from test_siso_laws import numpy_desired_next_error, numpy_law
+from reference_funnel import desired_next_error, siso_desired_next_error
+from test_siso_laws import numpy_law
 
 
 # --- the bounded least-squares QP, solved exactly -------------------------------------------------
@@ -148,7 +149,7 @@ def run_against_reference(params, mpc, nominal, plant, steps, y_ref, with_eq24=F
         fallback[k] = result.diagnostics["qp_fallback"] == 1.0
         y_past = np.array([y[k - i] if k - i >= 0 else 0.0 for i in range(na + 1)])
         u_past = np.array([u[k - 1 - j] if k - 1 - j >= 0 else 0.0 for j in range(nb + 1)])
-        E_star = numpy_desired_next_error(Law.OSAC_PPC, params, y_ref[k] - y[k], k) if mpc.ppc else 0.0
+        E_star = siso_desired_next_error(Law.OSAC_PPC, params, y_ref[k] - y[k], k) if mpc.ppc else 0.0
         target = y_ref[k + 1] - E_star
         du, active = mpc_reference_step(nominal, y_past, u_past, target, mpc.horizon, mpc.moves,
                                         mpc.weight_error, mpc.weight_input, mpc.weight_increment,
@@ -265,7 +266,8 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
 
 def joint_state_space(i, T):
     """The joint model of exo_mpc's docstring, continuous: states q, dq, theta, dtheta, tau_m; input tau_cmd;
-    output q. Link inertia H_ii of Table 1 at the gait's mean posture, drive values of the true plant."""
+    output q. Link inertia H_ii of Table 1 at the gait's mean posture (from the plant model's H, itself checked
+    against hand-derived geometry in test_sea_reference.py), drive values of the true plant."""
     from controller_fmu.nominal_model import TABLE1
     from plant_fmu.gait_reference import GaitParameters, evaluate
     from plant_fmu.sea_model import sea_inertia
@@ -342,8 +344,9 @@ def exo_mode3_against_reference(mpc, steps):
     joint the reference torque from the measured past kept here: the MPC on the joint's ARX model
     (target -E*(k+1), u = tau - tau_ff, bounds of exo_mpc's docstring) and mode 2's torque (Eq. 36 +
     feed-forward + PPC, continuing from the applied torque), each clipped to |tau| <= tau_max and
-    |tau(k) - tau(k-1)| <= dtau_max. tau_ff(k) and E*(k+1) are taken from the controller's diagnostics
-    (mode 2's pieces, tested on their own in the exoskeleton controller's tests)."""
+    |tau(k) - tau(k-1)| <= dtau_max. E*(k+1) is the numpy funnel's (tests/reference_funnel.py) at the measured
+    e(k) = q_ref(k) - q(k); tau_ff(k) is taken from the controller's diagnostics (Eq. 31's feed-forward, checked
+    on its own in the exoskeleton controller's tests)."""
     from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
     from controller_fmu.exo_mpc import ExoMpcController, diagnostic
     from plant_fmu.sea_model import sea_initial_state, sea_step
@@ -360,8 +363,11 @@ def exo_mode3_against_reference(mpc, steps):
         w = measured(reference, x_plant)
         tau, diag = controller.step(w)
         taus[k], fallback[k] = tau, diagnostic(diag, "qp_fallback")
-        ff, E_star = diagnostic(diag, "tau_ff"), diagnostic(diag, "E_star")
+        ff = diagnostic(diag, "tau_ff")
         q_ref, q_ref_next, q = w[0:3], w[3:6], w[12:15]
+        E_star = np.array([float(v) for v in desired_next_error(
+            q_ref - q, k, np.array(params.kappa), np.array(params.rho_0), np.array(params.rho_inf),
+            np.array(params.chi_upper_0), np.array(params.chi_lower_0), np.array(params.ppc_q) * params.T)])
         ys[k], ffs[k], eps[k] = q - q_ref, ff, q_ref_next - q
         # Before the first sample: tau(-1) = tau_0 + tau_ff(0), the leg at rest (dy = du = 0).
         tau_prev = taus[k - 1] if k else np.array(params.tau_0) + ff

@@ -58,7 +58,7 @@ def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, second
     monolithic = simulate_exo(ExoControllerParameters(mode=mode), duration=seconds)
     n = len(monolithic.t)
     assert len(records) == n + 1  # the co-simulation also records t_N
-    # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 2500 steps.
+    # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 2000-2500 steps.
     # 1e-10 rad in mode 3: qrqp's active-set solves round differently in compiled C and in the virtual
     # machine, and the loop carries it (measured 6e-12 rad over 10 s, no QP rejected in either).
     angles = 1e-10 if mode == ExoMode.MPC_FF_PPC else 1e-12

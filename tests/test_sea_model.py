@@ -116,7 +116,6 @@ def test_inertia_symmetric_positive_definite_and_coupling_structure():
 
 
 @pytest.mark.parametrize("coupling", (True, False))
-@pytest.mark.plumbing
 def test_hcg_form_equals_lagrange_equations(coupling):
     """M ddz + n from the Lagrangian equals the assembled H, S, B, C, G equations."""
     p = parameter_vector(dataclasses.replace(TRUE_PLANT, coupling=coupling))

@@ -43,7 +43,7 @@ from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import SAMPLE_TIME, FmuSpec, build_fmu
-from fmu_builder.codegen import RUNTIME_FILES, model_source_name
+from fmu_builder.codegen import RUNTIME_FILES, model_guid, model_source_name
 from fmu_builder.errors import BuildError
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
 from plant_fmu.arx import ArxPlant
@@ -58,6 +58,34 @@ COMMUNICATION_STEP = SAMPLE_TIME  #: s
 
 #: The C harness that times one internal step of a model's generated C (compiled against its sources).
 STEP_BENCH = Path(__file__).with_name("step_bench.c")
+
+
+class BenchBuilds:
+    """The FMUs and twins one bench run times, each spec built once (by its GUID) under ``root``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self._made: dict[tuple[str, str], Path] = {}
+
+    def _folder(self, spec: FmuSpec) -> Path:
+        return self.root / model_guid(spec).strip("{}")
+
+    def native(self, spec: FmuSpec) -> Path:
+        """The native FMU of ``spec``; its sources are in :meth:`build_dir`."""
+        key = ("native", model_guid(spec))
+        if key not in self._made:
+            self._made[key] = build_fmu(spec, self._folder(spec) / "fmus", self.build_dir(spec))
+        return self._made[key]
+
+    def build_dir(self, spec: FmuSpec) -> Path:
+        return self._folder(spec) / "build"
+
+    def twin(self, spec: FmuSpec) -> Path:
+        """The pythonfmu twin of ``spec``."""
+        key = ("twin", model_guid(spec))
+        if key not in self._made:
+            self._made[key] = build_python_fmu(spec, self._folder(spec) / "pythonfmu", self._folder(spec) / "twin")
+        return self._made[key]
 
 
 def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
@@ -75,13 +103,15 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
     sources = Path(build_dir) / model_name / "sources"
     harness = Path(build_dir) / model_name / "step_bench"
     model_source = sources / model_source_name(model_name)
-    compiler = os.environ.get("CC", "cc")
-    command = [compiler, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
-               f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
-               str(STEP_BENCH), "-lm"]
-    result = subprocess.run(command, capture_output=True, text=True, check=False)
-    if result.returncode != 0:
-        raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
+    # Compiled once per build (a rebuild of the FMU clears its folder, and the harness with it).
+    if not harness.exists():
+        compiler = os.environ.get("CC", "cc")
+        command = [compiler, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
+                   f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
+                   str(STEP_BENCH), "-lm"]
+        result = subprocess.run(command, capture_output=True, text=True, check=False)
+        if result.returncode != 0:
+            raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
     overrides = [str(item) for slot, value in (parameters or {}).items() for item in (slot, repr(float(value)))]
     input_file = "-"
     if inputs is not None:
@@ -175,34 +205,32 @@ def time_python_update(spec: FmuSpec, p: np.ndarray, internal_steps: int, n_step
     return times
 
 
-def fmu_bench_lines(n_steps: int) -> list[str]:
-    """One row per FMU and way of running it."""
+def fmu_bench_lines(n_steps: int, builds: BenchBuilds, with_twins: bool = True) -> list[str]:
+    """One row per FMU and way of running it (``with_twins``: the pythonfmu twins too)."""
     lines = [f"FMU step per {COMMUNICATION_STEP * 1e3:g} ms communication step, {n_steps} steps each",
              f"{'model':18s} {'how':22s} {'median_us':>10s} {'max_us':>10s}"]
-    with tempfile.TemporaryDirectory() as folder:
-        work = Path(folder)
-        for name, make_spec in NATIVE_FMUS.items():
-            spec = make_spec()
-            starts = np.array(spec.start_values("parameter"))
-            parameters = {}
-            if spec.exact_step and spec.step_size_parameter is not None:
-                # A sampled controller takes one sample per communication step: its T is set to the step.
-                parameters[spec.step_size_parameter] = COMMUNICATION_STEP
-                starts[spec.step_size_index()] = COMMUNICATION_STEP
-            internal = 1 if parameters else round(COMMUNICATION_STEP / spec.step_size)
-            rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
-            native = build_fmu(spec, work / "fmus", work / "build")
-            rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps, parameters=parameters)))
-            median_ns, max_ns, _ = time_generated_step(work / "build", name, 20 * n_steps)
-            rows.append(("generated C alone", np.array([median_ns, max_ns]) * internal / 1000.0))
-            if name in PYTHON_FMUS:
-                twin = build_python_fmu(spec, work / "fmus" / "pythonfmu", work / "build")
-                # A process of its own: the pythonfmu runtime loads a model once per process.
-                rows.append(("pythonfmu FMU via fmpy", call_in_fresh_process(time_fmu_steps, twin, n_steps,
-                                                                             parameters)))
-            for how, times in rows:
-                median = times[0] if how == "generated C alone" else np.median(times)
-                lines.append(f"{name:18s} {how:22s} {median:10.3f} {times.max():10.3f}")
+    for name, make_spec in NATIVE_FMUS.items():
+        spec = make_spec()
+        starts = np.array(spec.start_values("parameter"))
+        parameters = {}
+        if spec.exact_step and spec.step_size_parameter is not None:
+            # A sampled controller takes one sample per communication step: its T is set to the step.
+            parameters[spec.step_size_parameter] = COMMUNICATION_STEP
+            starts[spec.step_size_index()] = COMMUNICATION_STEP
+        internal = 1 if parameters else round(COMMUNICATION_STEP / spec.step_size)
+        rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
+        native = builds.native(spec)
+        rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps, parameters=parameters)))
+        median_ns, max_ns, _ = time_generated_step(builds.build_dir(spec), name, 20 * n_steps)
+        rows.append(("generated C alone", np.array([median_ns, max_ns]) * internal / 1000.0))
+        if with_twins and name in PYTHON_FMUS:
+            twin = builds.twin(spec)
+            # A process of its own: the pythonfmu runtime loads a model once per process.
+            rows.append(("pythonfmu FMU via fmpy", call_in_fresh_process(time_fmu_steps, twin, n_steps,
+                                                                         parameters)))
+        for how, times in rows:
+            median = times[0] if how == "generated C alone" else np.median(times)
+            lines.append(f"{name:18s} {how:22s} {median:10.3f} {times.max():10.3f}")
     return lines
 
 
@@ -217,7 +245,7 @@ def exo_bench_inputs(n: int = 2000) -> np.ndarray:
     return np.hstack([q[:-1], q[1:], dq[1:], ddq[1:], measured, motor])
 
 
-def exo_bench_lines(n_steps: int) -> list[str]:
+def exo_bench_lines(n_steps: int, builds: BenchBuilds) -> list[str]:
     """PPCExoController per mode: the law from Python, the native FMU via fmpy, the generated C alone,
     each over ``n_steps`` control steps."""
     inputs = exo_bench_inputs()
@@ -226,34 +254,32 @@ def exo_bench_lines(n_steps: int) -> list[str]:
              f"{'mode':12s} {'how':22s} {'median_us':>10s} {'max_us':>10s}"]
     law = exo_law_function()
     spec = exo_fmu_spec()
-    with tempfile.TemporaryDirectory() as folder:
-        work = Path(folder)
-        native = build_fmu(spec, work / "fmus", work / "build")
-        for mode in (ExoMode.PID, ExoMode.PID_FF, ExoMode.PID_FF_PPC):  # mode 3 has rows of its own
-            params = ExoControllerParameters(mode=mode)
-            p, x = parameter_vector(params), initial_state(params)
-            times = np.empty(n_steps)
-            for k in range(n_steps):
-                start = time.perf_counter_ns()
-                _, x, _ = law(x, inputs[k % len(inputs)], p)
-                times[k] = (time.perf_counter_ns() - start) / 1000.0
-            rows = [("CasADi from Python", np.median(times), times.max())]
-            fmu_times = time_fmu_steps(native, n_steps, {"mode": int(mode)}, inputs)
-            rows.append(("native FMU via fmpy", np.median(fmu_times), fmu_times.max()))
-            median_ns, max_ns, _ = time_generated_step(work / "build", spec.model_name, n_steps,
-                                                    {SLOT_INDEX["mode"]: int(mode)}, inputs)
-            rows.append(("generated C alone", median_ns / 1000.0, max_ns / 1000.0))
-            lines += [f"{mode.name:12s} {how:22s} {median:10.3f} {maximum:10.3f}" for how, median, maximum in rows]
+    native = builds.native(spec)
+    for mode in (ExoMode.PID, ExoMode.PID_FF, ExoMode.PID_FF_PPC):  # mode 3 has rows of its own
+        params = ExoControllerParameters(mode=mode)
+        p, x = parameter_vector(params), initial_state(params)
+        times = np.empty(n_steps)
+        for k in range(n_steps):
+            start = time.perf_counter_ns()
+            _, x, _ = law(x, inputs[k % len(inputs)], p)
+            times[k] = (time.perf_counter_ns() - start) / 1000.0
+        rows = [("CasADi from Python", np.median(times), times.max())]
+        fmu_times = time_fmu_steps(native, n_steps, {"mode": int(mode)}, inputs)
+        rows.append(("native FMU via fmpy", np.median(fmu_times), fmu_times.max()))
+        median_ns, max_ns, _ = time_generated_step(builds.build_dir(spec), spec.model_name, n_steps,
+                                                {SLOT_INDEX["mode"]: int(mode)}, inputs)
+        rows.append(("generated C alone", median_ns / 1000.0, max_ns / 1000.0))
+        lines += [f"{mode.name:12s} {how:22s} {median:10.3f} {maximum:10.3f}" for how, median, maximum in rows]
     return lines
 
 
 def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
-                   work: Path) -> tuple[float, float, float]:
+                   builds: BenchBuilds) -> tuple[float, float, float]:
     """(median, 99.9th percentile, maximum) microseconds per step of ``spec``'s generated C, with the
     parameter ``values`` (by FMU name), replaying the rows of ``inputs`` once each."""
-    build_fmu(spec, work / "fmus", work / "build")
+    builds.native(spec)
     slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
-    median_ns, max_ns, p999_ns = time_generated_step(work / "build", spec.model_name, len(inputs),
+    median_ns, max_ns, p999_ns = time_generated_step(builds.build_dir(spec), spec.model_name, len(inputs),
                                                      {slots[name]: value for name, value in values.items()}, inputs)
     return median_ns / 1000.0, p999_ns / 1000.0, max_ns / 1000.0
 
@@ -266,7 +292,8 @@ MPC_HORIZONS = (5, 10, 20)
 MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 
-def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS, seconds: float = MPC_BENCH_SECONDS) -> list[str]:
+def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZONS,
+                    seconds: float = MPC_BENCH_SECONDS) -> list[str]:
     """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over a
     closed loop of ``seconds`` (s)."""
     samples = round(seconds / T)
@@ -277,18 +304,17 @@ def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS, seconds: float = M
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, qrqp capped at "
              f"{FMU_MPC.max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
-    with tempfile.TemporaryDirectory() as folder:
-        work = Path(folder)
-        for horizon in horizons:
-            mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
-                                du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
-            # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
-            record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
-            inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
-            spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
-            median, p999, maximum = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc), inputs, work)
-            lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
-                         f"{int(np.sum(record['qp_fallback'])):13d}")
+    for horizon in horizons:
+        mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
+                            du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
+        # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
+        record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
+        inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
+        spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
+        median, p999, maximum = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc), inputs,
+                                               builds)
+        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
+                     f"{int(np.sum(record['qp_fallback'])):13d}")
     return lines
 
 
@@ -296,7 +322,8 @@ def mpc_bench_lines(horizons: tuple[int, ...] = MPC_HORIZONS, seconds: float = M
 EXO_MPC_HORIZONS = (5, 10, 20, 40)
 
 
-def exo_mpc_bench_lines(horizons: tuple[int, ...] = EXO_MPC_HORIZONS, seconds: float = DURATION) -> list[str]:
+def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC_HORIZONS,
+                        seconds: float = DURATION) -> list[str]:
     """Generated C of mode 3 alone (three joints), per control step: median, 99.9th percentile and
     maximum over ``seconds`` (s) of Example 3 (10 s unless told).
 
@@ -311,12 +338,10 @@ def exo_mpc_bench_lines(horizons: tuple[int, ...] = EXO_MPC_HORIZONS, seconds: f
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
              f"of the N = {tuning.horizon} run), M = {tuning.moves}, qrqp capped at {tuning.max_iter} iterations",
              f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
-    with tempfile.TemporaryDirectory() as folder:
-        work = Path(folder)
-        for horizon in horizons:
-            spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
-            median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, work)
-            lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
+    for horizon in horizons:
+        spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
+        median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds)
+        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
     return lines
 
 
@@ -371,7 +396,7 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
     return loaded - start, (time.perf_counter() - loaded) * n / (n - 1), n
 
 
-def cosim_bench_lines(repeats: int = NATIVE_REPEATS, with_twins: bool = True) -> list[str]:
+def cosim_bench_lines(builds: BenchBuilds, repeats: int = NATIVE_REPEATS, with_twins: bool = True) -> list[str]:
     """Example 3 (10 s, 1 ms) through our master and libcosim, native FMUs (``repeats`` runs each) and,
     ``with_twins``, the pythonfmu twins (one run each)."""
     lines = [f"Co-simulation of {COSIM_SCENARIO} (3 FMUs, 10 s at 1 ms); native: median of {repeats} runs",
@@ -381,9 +406,12 @@ def cosim_bench_lines(repeats: int = NATIVE_REPEATS, with_twins: bool = True) ->
         native, twins = work / "fmus", work / "fmus" / "pythonfmu"
         for name in ("GaitReference", "PPCExoController", "SEAExoskeleton"):
             spec = NATIVE_FMUS[name]()
-            build_fmu(spec, native, work / "build")
+            # The scenario finds its FMUs by name in one folder.
+            native.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(builds.native(spec), native)
             if with_twins:
-                build_python_fmu(spec, twins, work / "build")
+                twins.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(builds.twin(spec), twins)
         kinds = [("native", native, repeats)] + ([("pythonfmu", twins, 1)] if with_twins else [])
         for label, fmus, runs_per_engine in kinds:
             # Each run in a process of its own: the pythonfmu runtime loads a model once per process.
@@ -403,7 +431,7 @@ def cosim_bench_lines(repeats: int = NATIVE_REPEATS, with_twins: bool = True) ->
 
 
 #: The short form (``quick``): one horizon per MPC over a shorter closed loop, the native co-simulation
-#: once, no pythonfmu twins.
+#: once, no pythonfmu twins (neither timed alone nor co-simulated).
 QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS = (5,), (5,), 0.5
 
 
@@ -418,14 +446,18 @@ def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
     for law in Law:
         times = time_law_steps(law, n_steps)
         lines.append(f"{law.name:20s} {np.median(times):10.2f} {np.percentile(times, 90):10.2f} {times.max():10.2f}")
-    lines.append("")
-    lines += exo_bench_lines(20 * n_steps)  # 100 000 steps at the default 5000
-    lines.append("")
-    lines += mpc_bench_lines(QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick else mpc_bench_lines()
-    lines.append("")
-    lines += exo_mpc_bench_lines(QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick else exo_mpc_bench_lines()
-    lines.append("")
-    lines += fmu_bench_lines(n_steps)
-    lines.append("")
-    lines += cosim_bench_lines(1, with_twins=False) if quick else cosim_bench_lines()
+    with tempfile.TemporaryDirectory() as folder:
+        builds = BenchBuilds(Path(folder))
+        lines.append("")
+        lines += exo_bench_lines(20 * n_steps, builds)  # 100 000 steps at the default 5000
+        lines.append("")
+        lines += (mpc_bench_lines(builds, QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
+                  else mpc_bench_lines(builds))
+        lines.append("")
+        lines += (exo_mpc_bench_lines(builds, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
+                  else exo_mpc_bench_lines(builds))
+        lines.append("")
+        lines += fmu_bench_lines(n_steps, builds, with_twins=not quick)
+        lines.append("")
+        lines += cosim_bench_lines(builds, 1, with_twins=False) if quick else cosim_bench_lines(builds)
     return "\n".join(lines)

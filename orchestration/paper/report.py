@@ -348,7 +348,8 @@ def _row(result: PaperResult, exact: bool) -> dict[str, str]:
     if not result.run.claims_theorem1 and result.run.has_funnel:
         row["theorem1"] += " (not claimed)"
     row["loop_radius"] = f"{result.loop_radius:.4g}"
-    row["diverged_at_s"] = "" if result.record.diverged_at is None else f"{result.record.diverged_at:.3f}"
+    diverged = result.record.diverged_at
+    row["diverged_at_s"] = "" if diverged is None else (repr(float(diverged)) if exact else f"{diverged:.3f}")
     row["fmu_max_du"] = "n/a (sine)" if result.fmu_max_du is None else f"{result.fmu_max_du:.2g}"
     return row
 
