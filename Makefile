@@ -21,8 +21,9 @@ build: $(STAMP)
 paper: $(STAMP)
 	$(BIN)/ppc-cosim paper
 
+# The fast tier, on every core (pytest-xdist; a test file stays on one worker, with its fixtures).
 test: $(STAMP)
-	@start=$$(date +%s); $(BIN)/python -m pytest -q -m "not slow"; status=$$?; \
+	@start=$$(date +%s); $(BIN)/python -m pytest -q -m "not slow" -n auto --dist loadfile; status=$$?; \
 	echo "make test: $$(( $$(date +%s) - start )) s wall time"; exit $$status
 
 bench: $(STAMP)

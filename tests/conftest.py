@@ -62,15 +62,19 @@ def native_fmus(builds):
         builds.native(name)
     return builds.native_dir
 
-def pytest_collection_finish(session):
-    items = session.items  # after every deselection (-m, -k)
-    session.config._plumbing_counts = (sum(1 for item in items if item.get_closest_marker("plumbing")), len(items))
+#: Tests run and, of them, plumbing (counted from the reports, which also reach the controller of a parallel run).
+_COUNTS = {"run": 0, "plumbing": 0}
 
 
-def pytest_terminal_summary(terminalreporter, config):
+def pytest_runtest_logreport(report):
+    if report.when == "call":
+        _COUNTS["run"] += 1
+        _COUNTS["plumbing"] += "plumbing" in report.keywords
+
+
+def pytest_terminal_summary(terminalreporter):
     """Say how many of the tests run only compare the code with itself (the ``plumbing`` marker)."""
-    plumbing, total = getattr(config, "_plumbing_counts", (0, 0))
-    if total:
-        terminalreporter.write_line(f"{plumbing} of {total} tests selected are plumbing (the code against itself: "
-                                    f"C, FMU, twin or engine vs the same CasADi Function); the rest check the maths "
-                                    f"or the contract")
+    if _COUNTS["run"]:
+        terminalreporter.write_line(f"{_COUNTS['plumbing']} of {_COUNTS['run']} tests run are plumbing (the code "
+                                    f"against itself: C, FMU, twin or engine vs the same CasADi Function); the rest "
+                                    f"check the maths or the contract")

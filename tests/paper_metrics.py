@@ -23,9 +23,13 @@ What is pinned
 
 Tolerances (:func:`check_paper_metrics`)
 -----------------------------------------
-The runs are deterministic: on one machine they give the same bits. On another (BLAS, libm, the C compiler of
-the native FMUs) round-off moves them by far less than 1e-9 relative, so values compare at 1e-6 relative: room
-for round-off, none for a change of a law, a parameter or a scenario. An inside fraction counts samples; one
+The runs are deterministic: with the same toolchain (the C compiler of the native FMUs, CasADi, numpy, libm)
+they give the same bits, so values compare at 1e-6 relative: room for the round-off of a smooth run, none for
+a change of a law, a parameter or a scenario. Two kinds of run amplify round-off instead, and may move by more
+after a change of toolchain alone: Example 3's PID + FF + PPC, whose sign(s) term chatters (a different switch
+gives another trajectory of the same law, see ``test_gauss_seidel_equals_the_monolithic_simulation``), and
+Example 2's diverged runs. A failure there after a toolchain change is to be looked at, then re-pinned with
+the reason in the commit. An inside fraction counts samples; one
 sample that sits on a funnel bound may flip with round-off, so it compares within one sample (1.5/samples: one
 flipped sample passes, two fail). Sample counts compare exactly.
 """
