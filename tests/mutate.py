@@ -30,6 +30,7 @@ import concurrent.futures
 import dataclasses
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -260,6 +261,29 @@ def _project_copy(into: Path) -> Path:
     return into
 
 
+_HEADER = re.compile(r"^_{3,} (?P<test>\S+) _{3,}$")
+
+
+def _failures(output: str) -> list[str]:
+    """One line per failed test: its id, then the first line of its assertion message that says something
+    (the ``err_msg`` of an ``assert_allclose``, not its "Not equal to tolerance" line)."""
+    reasons, test = {}, None
+    for line in output.splitlines():
+        header = _HEADER.match(line)
+        if header:
+            test = header["test"]
+        elif test and test not in reasons and line.startswith("E ") and (text := line[1:].strip()) and \
+                text not in ("AssertionError:", "AssertionError") and not text.startswith("Not equal to tolerance"):
+            reasons[test] = text.removeprefix("AssertionError: ")[:160]
+    lines = []
+    for line in output.splitlines():
+        if line.startswith(("FAILED ", "ERROR ")):
+            node = line.split()[1]
+            reason = reasons.get(node.split("::")[-1])
+            lines.append(f"{node}: {reason}" if reason else line)
+    return lines
+
+
 def _environment(copy: Path) -> dict[str, str]:
     """The copy's modules ahead of any installed ones; wide lines, so that the summary keeps each message."""
     return dict(os.environ, PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1", COLUMNS="400")
@@ -292,7 +316,7 @@ def run_mutant(copy: Path, mutant: Mutant, timeout: float) -> Outcome:
         if process.returncode == 0:
             return Outcome(mutant, False, "every test passed", seconds)
         # pytest's 1 is "tests failed"; 2 with failures listed is a module that no longer imports or collects.
-        failures = [line for line in output.splitlines() if line.startswith(("FAILED ", "ERROR "))]
+        failures = _failures(output)
         if process.returncode in (1, 2) and failures:
             return Outcome(mutant, True, "\n    ".join(failures), seconds)
         tail = " | ".join(output.strip().splitlines()[-3:])
