@@ -44,12 +44,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Target module -> the test files that verify it (the fast tier; the master's build the FMUs once per run).
 TARGETS: dict[str, tuple[str, ...]] = {
-    "controller_fmu/funnel.py": ("tests/test_siso_laws.py", "tests/test_exo_controller.py"),
-    "controller_fmu/siso_laws.py": ("tests/test_siso_laws.py",),
+    "controller_fmu/funnel.py": ("tests/test_siso_laws.py", "tests/test_exo_controller.py", "tests/test_bad_input.py"),
+    "controller_fmu/siso_laws.py": ("tests/test_siso_laws.py", "tests/test_bad_input.py"),
     "controller_fmu/mpc_laws.py": ("tests/test_mpc_laws.py", "tests/test_mpc_reference.py"),
     "controller_fmu/exo_laws.py": ("tests/test_exo_controller.py",),
     "controller_fmu/exo_mpc.py": ("tests/test_mpc_reference.py", "tests/test_exo_controller.py"),
-    "plant_fmu/arx.py": ("tests/test_siso_laws.py", "tests/test_mpc_laws.py"),
+    "plant_fmu/arx.py": ("tests/test_siso_laws.py", "tests/test_mpc_laws.py", "tests/test_bad_input.py"),
     "plant_fmu/sea_model.py": ("tests/test_sea_model.py", "tests/test_sea_reference.py"),
     "orchestration/master.py": ("tests/test_orchestration.py", "tests/test_engine_api.py"),
 }
