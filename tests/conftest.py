@@ -62,6 +62,7 @@ def native_fmus(builds):
         builds.native(name)
     return builds.native_dir
 
+
 #: Tests run and, of them, plumbing (counted from the reports, which also reach the controller of a parallel run).
 _COUNTS = {"run": 0, "plumbing": 0}
 
