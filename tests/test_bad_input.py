@@ -63,6 +63,7 @@ def test_invalid_funnel_names_parameter_and_range(field, value, message):
     [
         ({"q": 1000.0, "T": 1e-3}, "ppc_q: expected 0 < ppc_q*T < 1"),
         ({"q": -5.0}, "ppc_q: expected 0 < ppc_q*T < 1"),
+        ({"q": 0.0}, "ppc_q: expected 0 < ppc_q*T < 1"),
         ({"T": 0.0}, "T: expected T > 0 (s)"),
         ({"lam": -1.0, "law": Law.IMPROVED_OSAC_PPC}, "lambda: expected lambda >= 0"),
         ({"u_max": 0.0}, "u_max: expected u_max > 0"),

@@ -218,11 +218,29 @@ def test_non_finite_input_holds_the_torque_and_is_flagged():
     ("mode", 4, "mode = 4: expected one of"),
     ("feedforward", 2, "feedforward = 2: expected one of"),
     ("ppc_form", 3, "ppc_form = 3: expected one of"),
+    ("T", True, "T = True: expected a finite number (s)"),
 ])
 def test_bad_parameters_raise_naming_the_field(field, value, message):
     with pytest.raises(ValueError) as error:
         ExoControllerParameters(**{field: value})
     assert str(error.value).startswith(message), str(error.value)
+
+
+def test_the_fmu_integer_settings_keep_their_documented_numbers():
+    """mode, feedforward and ppc_form are Integer FMU parameters: an importer sets ppc_form = 0 for the law as
+    printed (Eq. 34-35), mode = 2 for PID + FF + PPC. Renumbering an option would silently change their runs."""
+    assert {m.name: m.value for m in ExoMode} == {"PID": 0, "PID_FF": 1, "PID_FF_PPC": 2, "MPC_FF_PPC": 3}
+    assert {f.name: f.value for f in Feedforward} == {"MEASURED": 0, "REFERENCE": 1}
+    assert {f.name: f.value for f in PpcForm} == {"UNIT_GAIN": 0, "TARGET_SHIFT": 1, "OPPOSITE_SIGN": 2}
+
+
+def test_mode_3_horizons_accept_their_smallest_values_and_refuse_below():
+    """N = M = 1 (the one-step MPC) is a valid mode 3; N = 0 is refused naming the field."""
+    from controller_fmu.exo_mpc import ExoMpcParameters
+
+    assert ExoMpcParameters(horizon=1, moves=1).horizon == 1
+    with pytest.raises(ValueError, match=r"^horizon = 0: expected an integer in 1\.\.200"):
+        ExoMpcParameters(horizon=0, moves=1)
 
 
 def test_table1_is_accepted_as_the_nominal_model_and_refused_as_a_true_plant():
