@@ -125,6 +125,8 @@ typedef struct {
     MachineState machine;
     double start_time;
     long long step_count; /* internal steps since start: t = start_time + step_count * dt */
+    int stop_time_defined; /* fmi2SetupExperiment's: no step may end after stop_time */
+    double stop_time;
 } Progress;
 
 /* Everything get/set FMU state must restore: the progress and the model's state, inputs and parameters. */
@@ -223,6 +225,8 @@ static void set_start_values(Instance *inst) {
     inst->s.machine = STATE_INSTANTIATED;
     inst->s.start_time = 0.0;
     inst->s.step_count = 0;
+    inst->s.stop_time_defined = 0;
+    inst->s.stop_time = 0.0;
     inst->outputs_dirty = 1;
 }
 
@@ -299,12 +303,15 @@ FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranc
     Instance *inst = (Instance *)c;
     (void)toleranceDefined;
     (void)tolerance;
-    (void)stopTimeDefined;
-    (void)stopTime;
     if (!allowed(inst, FN_SETUP_EXPERIMENT)) return fmi2Error;
     if (!isfinite(startTime)) return error(inst, FN_SETUP_EXPERIMENT, "startTime must be finite");
+    if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime))
+        return error(inst, FN_SETUP_EXPERIMENT, "stopTime = %.17g must be finite and >= startTime = %.17g",
+                     stopTime, startTime);
     inst->s.start_time = startTime;
     inst->s.step_count = 0;
+    inst->s.stop_time_defined = stopTimeDefined ? 1 : 0;
+    inst->s.stop_time = stopTimeDefined ? stopTime : 0.0;
     return fmi2OK;
 }
 
@@ -532,12 +539,11 @@ FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b
 
 /* ------------------------------------------------------ not provided here */
 
-/* Logs that f is not provided, without entering the error state. */
+/* Reports that f is not provided: fmi2Error, and so the error state, like every other fmi2Error. */
 static fmi2Status not_provided(fmi2Component c, Function f, const char *why) {
     Instance *inst = (Instance *)c;
     if (!allowed(inst, f)) return fmi2Error;
-    log_message(inst, fmi2Error, f, "%s", why);
-    return fmi2Error;
+    return error(inst, f, "%s", why);
 }
 
 FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
@@ -611,6 +617,13 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
     if (n == 0)
         return error(inst, FN_DO_STEP, "communicationStepSize = %.17g s is not %s the internal step %.17g s",
                      communicationStepSize, MODEL_EXACT_STEP ? "equal to" : "a whole number (>= 1) of", dt);
+    /* The same allowance as for the communication point: the step may end at stopTime, not after it. */
+    if (inst->s.stop_time_defined) {
+        double end = now + (double)n * dt;
+        if (end > inst->s.stop_time + 1e-6 * dt + 4.0 * DBL_EPSILON * fabs(end))
+            return error(inst, FN_DO_STEP, "the step would end at t = %.17g s, after stopTime = %.17g s", end,
+                         inst->s.stop_time);
+    }
     for (i = 0; i < MODEL_N_VARS; i++) {
         if (VAR_KIND[i] == MODEL_KIND_INPUT && !isfinite(inst->m.u[VAR_INDEX[i]]))
             return error(inst, FN_DO_STEP, "input %s = %g is not finite; the state is left as it was", VAR_NAME[i],

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
@@ -201,3 +202,63 @@ def test_runs_in_libcosim_with_the_same_outputs(arx_fmu):
     slave.close()
     # 1e-12: the same binary; only the engine differs.
     assert_allclose(engine, ours, rtol=1e-12, atol=1e-12)
+
+
+NATIVE = ("ARXPlant", "GaitReference", "SEAExoskeleton", "PPCSisoController", "PPCExoController")
+
+
+def started_with_stop_time(fmu, stop_steps: int):
+    """An initialized instance whose experiment stops after ``stop_steps`` default steps; (slave, step)."""
+    slave = Slave(fmu)
+    step = float(slave.description.defaultExperiment.stepSize)
+    slave.slave.setupExperiment(startTime=0.0, stopTime=stop_steps * step)
+    slave.slave.enterInitializationMode()
+    slave.slave.exitInitializationMode()
+    return slave, step
+
+
+@pytest.mark.parametrize("name", NATIVE)
+def test_a_step_past_stop_time_is_an_error(builds, name):
+    """FMI 2: with stopTime defined, a step that would end after it returns fmi2Error (and the error is
+    sticky); steps up to stopTime itself succeed."""
+    slave, step = started_with_stop_time(builds.native(name), 3)
+    for k in range(3):
+        slave.slave.doStep(k * step, step)
+    with pytest.raises(FMICallException):
+        slave.slave.doStep(3 * step, step)
+    with pytest.raises(FMICallException):
+        slave.slave.terminate()  # fine after a step, refused in the error state: only reset or setFMUstate lead on
+    slave.close()
+
+
+@pytest.mark.parametrize("stop", (-1e-3, math.nan, math.inf))
+def test_a_stop_time_before_the_start_or_not_finite_is_refused(builds, stop):
+    slave = Slave(builds.native("ARXPlant"))
+    with pytest.raises(FMICallException):
+        slave.slave.setupExperiment(startTime=0.0, stopTime=stop)
+    slave.close()
+
+
+NOT_PROVIDED = {  # function -> its arguments after the instance (all null: the call is refused before use)
+    "fmi2CancelStep": (),
+    "fmi2GetDirectionalDerivative": (None, 0, None, 0, None, None),
+    "fmi2SetRealInputDerivatives": (None, 0, None, None),
+    "fmi2GetRealOutputDerivatives": (None, 0, None, None),
+}
+
+
+@pytest.mark.parametrize("name", NATIVE)
+@pytest.mark.parametrize("function", sorted(NOT_PROVIDED))
+def test_a_function_not_provided_returns_an_error_that_sticks(builds, name, function):
+    """fmi2Error puts the instance in the error state whatever returned it: the next doStep, which would
+    succeed otherwise, is refused too, and fmi2Reset leads on."""
+    slave, step = started_with_stop_time(builds.native(name), 10)
+    call = getattr(slave.slave.dll, function)
+    call.restype = ctypes.c_int
+    assert call(ctypes.c_void_p(slave.slave.component), *NOT_PROVIDED[function]) == 3  # fmi2Error
+    with pytest.raises(FMICallException):
+        slave.slave.doStep(0.0, step)
+    slave.slave.reset()
+    slave.start()
+    slave.slave.doStep(0.0, step)
+    slave.close()
