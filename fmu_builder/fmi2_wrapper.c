@@ -613,6 +613,10 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunication
     if (!(fabs(currentCommunicationPoint - now) <= 1e-6 * dt + 4.0 * DBL_EPSILON * fabs(now)))
         return error(inst, FN_DO_STEP, "currentCommunicationPoint = %.17g but the FMU is at t = %.17g",
                      currentCommunicationPoint, now);
+    if (communicationStepSize / dt >= MODEL_MAX_STEPS - 0.5) /* n would round to MODEL_MAX_STEPS or more */
+        return error(inst, FN_DO_STEP, "communicationStepSize = %.17g s is %.17g internal steps of %.17g s: "
+                     "one doStep takes fewer than %.0f", communicationStepSize, communicationStepSize / dt, dt,
+                     MODEL_MAX_STEPS);
     n = model_internal_steps(communicationStepSize, dt, MODEL_EXACT_STEP);
     if (n == 0)
         return error(inst, FN_DO_STEP, "communicationStepSize = %.17g s is not %s the internal step %.17g s",

@@ -100,11 +100,12 @@ double model_step_size(const MODEL_DATA *m);
  * The step-size rule: the number n >= 1 of internal steps dt (s) in a communication step h (s), or
  * 0 if h is not a whole number of them (exactly one if `exact`), or h or dt is not a positive
  * finite number. h/dt may differ from n by MODEL_STEP_TOLERANCE * n: room for h and dt rounded
- * as decimals and for h summed from many steps, far below any real mismatch. At most
- * MODEL_MAX_STEPS, below which a double counts steps exactly. step_rule.py is the same rule in Python.
+ * as decimals and for h summed from many steps, far below any real mismatch. Fewer than
+ * MODEL_MAX_STEPS: one doStep runs its internal steps synchronously (it cannot be cancelled), so
+ * it must return in bounded time. step_rule.py is the same rule in Python.
  */
 #define MODEL_STEP_TOLERANCE 1e-9
-#define MODEL_MAX_STEPS 1e15
+#define MODEL_MAX_STEPS 1e6
 long long model_internal_steps(double h, double dt, int exact);
 
 #endif

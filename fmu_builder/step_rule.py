@@ -14,8 +14,9 @@ SAMPLE_TIME = 1e-3
 #: Largest accepted |h/dt - n|, relative to n: room for h and dt rounded as decimals and for h summed
 #: from many steps, far below any real mismatch.
 STEP_TOLERANCE = 1e-9
-#: Most internal steps in one communication step: below it a double counts steps exactly.
-MAX_STEPS = 1e15
+#: Internal steps in one communication step must be fewer: a step runs them synchronously (it cannot be
+#: cancelled), so it must return in bounded time.
+MAX_STEPS = 1e6
 
 
 def internal_steps(h: float, dt: float, exact: bool) -> int:

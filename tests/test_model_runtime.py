@@ -47,10 +47,10 @@ def _step_rule_cases():
              (1e-3, 0.0, False), (1e-3, -1e-3, False), (-1e-3, -1e-3, False), (1e-3, math.nan, False),
              (1e-3, math.inf, False), (1e-300, 5e-324, False), (1e308, 1e-10, False),
              (sum([0.1] * 10), 0.1, False), (0.3, 0.1, False), (0.7, 0.1, False), (1e-3, 0.5e-3, True),
-             (1e15 * dt, dt, False), (0.999999e15 * dt, dt, False), ((5e8 + 0.5) * dt, dt, False),
+             (1e15 * dt, dt, False), (1e6 * dt, dt, False), (999_999 * dt, dt, False), ((5e5 + 0.5) * dt, dt, False),
              (0.49999999999999994 * dt, dt, False), (0.5 * dt, dt, False)]
     # Either side of the tolerance, relative to the number of steps.
-    for n in (1, 2, 7, 1000, 123456789):
+    for n in (1, 2, 7, 1000, 999_983):
         for relative in (0.9e-9, 1.1e-9):
             for sign in (1, -1):
                 cases.append((n * dt * (1 + sign * relative), dt, False))

@@ -262,3 +262,22 @@ def test_a_function_not_provided_returns_an_error_that_sticks(builds, name, func
     slave.start()
     slave.slave.doStep(0.0, step)
     slave.close()
+
+
+@pytest.mark.parametrize("name", NATIVE)
+def test_a_step_of_a_million_internal_steps_is_refused_at_once(builds, name, capsys):
+    """One doStep runs its internal steps synchronously and cannot be cancelled: 1e6 internal steps or more
+    are refused before any is taken, saying why (before, ARXPlant took 25 s for 1e9 and SEAExoskeleton ran on)."""
+    slave = Slave(builds.native(name)).start()
+    dt = float(slave.description.defaultExperiment.stepSize)
+    with pytest.raises(FMICallException):
+        slave.slave.doStep(0.0, 1e9 * dt)
+    assert "one doStep takes fewer than 1000000" in capsys.readouterr().out
+    slave.close()
+
+
+def test_the_largest_step_is_taken(arx_fmu):
+    """999 999 internal steps in one doStep: accepted (ARXPlant takes them in well under a second)."""
+    slave = Slave(arx_fmu).start()
+    slave.slave.doStep(0.0, 999_999 * T)
+    slave.close()
