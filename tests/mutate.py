@@ -207,13 +207,17 @@ def generated_mutants(path: str) -> list[Mutant]:
             for index, (node, description) in enumerate(_Sites(tree).sites())]
 
 
+def _check_once(bug: KnownBug, source: str) -> None:
+    if source.count(bug.old) != 1:
+        raise ValueError(f"known bug {bug.name!r}: its text occurs {source.count(bug.old)} times in {bug.path}, "
+                         f"expected once (update KNOWN_BUGS)")
+
+
 def mutated_source(root: Path, mutant: Mutant) -> str:
     """The text of ``mutant.path`` under ``root`` with the mutant applied."""
     source = (root / mutant.path).read_text()
     if mutant.bug is not None:
-        if source.count(mutant.bug.old) != 1:
-            raise ValueError(f"known bug {mutant.bug.name!r}: its text occurs {source.count(mutant.bug.old)} "
-                             f"times in {mutant.path}, expected once (update KNOWN_BUGS)")
+        _check_once(mutant.bug, source)
         return source.replace(mutant.bug.old, mutant.bug.new)
     tree = ast.parse(source)
     node, _ = _Sites(tree).sites()[mutant.site]
@@ -228,9 +232,7 @@ def known_bug_mutants() -> list[Mutant]:
     mutants = []
     for bug in KNOWN_BUGS:
         source = (ROOT / bug.path).read_text()
-        if source.count(bug.old) != 1:
-            raise ValueError(f"known bug {bug.name!r}: its text occurs {source.count(bug.old)} times in {bug.path}, "
-                             f"expected once (update KNOWN_BUGS)")
+        _check_once(bug, source)
         line = source.split(bug.old)[0].count("\n") + 1
         mutants.append(Mutant(bug.path, bug.name, line, bug=bug))
     return mutants

@@ -67,25 +67,26 @@ class BenchBuilds:
         self.root = Path(root)
         self._made: dict[tuple[str, str], Path] = {}
 
-    def _folder(self, spec: FmuSpec) -> Path:
-        return self.root / model_guid(spec).strip("{}")
+    def _build(self, kind: str, spec: FmuSpec) -> Path:
+        guid = model_guid(spec)  # serializes every Function of the spec: computed once per call
+        if (kind, guid) not in self._made:
+            folder = self.root / guid.strip("{}")
+            self._made[kind, guid] = (build_fmu(spec, folder / "fmus", folder / "build") if kind == "native"
+                                      else build_python_fmu(spec, folder / "pythonfmu", folder / "twin"))
+        return self._made[kind, guid]
 
     def native(self, spec: FmuSpec) -> Path:
-        """The native FMU of ``spec``; its sources are in :meth:`build_dir`."""
-        key = ("native", model_guid(spec))
-        if key not in self._made:
-            self._made[key] = build_fmu(spec, self._folder(spec) / "fmus", self.build_dir(spec))
-        return self._made[key]
-
-    def build_dir(self, spec: FmuSpec) -> Path:
-        return self._folder(spec) / "build"
+        """The native FMU of ``spec``; its sources are in ``build_dir_of(fmu)``."""
+        return self._build("native", spec)
 
     def twin(self, spec: FmuSpec) -> Path:
         """The pythonfmu twin of ``spec``."""
-        key = ("twin", model_guid(spec))
-        if key not in self._made:
-            self._made[key] = build_python_fmu(spec, self._folder(spec) / "pythonfmu", self._folder(spec) / "twin")
-        return self._made[key]
+        return self._build("twin", spec)
+
+
+def build_dir_of(native: Path) -> Path:
+    """The build folder (``<model>/sources``, ...) of a native FMU from :meth:`BenchBuilds.native`."""
+    return native.parents[1] / "build"
 
 
 def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
@@ -221,7 +222,7 @@ def fmu_bench_lines(n_steps: int, builds: BenchBuilds, with_twins: bool = True) 
         rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
         native = builds.native(spec)
         rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps, parameters=parameters)))
-        median_ns, max_ns, _ = time_generated_step(builds.build_dir(spec), name, 20 * n_steps)
+        median_ns, max_ns, _ = time_generated_step(build_dir_of(native), name, 20 * n_steps)
         rows.append(("generated C alone", np.array([median_ns, max_ns]) * internal / 1000.0))
         if with_twins and name in PYTHON_FMUS:
             twin = builds.twin(spec)
@@ -266,8 +267,8 @@ def exo_bench_lines(n_steps: int, builds: BenchBuilds) -> list[str]:
         rows = [("CasADi from Python", np.median(times), times.max())]
         fmu_times = time_fmu_steps(native, n_steps, {"mode": int(mode)}, inputs)
         rows.append(("native FMU via fmpy", np.median(fmu_times), fmu_times.max()))
-        median_ns, max_ns, _ = time_generated_step(builds.build_dir(spec), spec.model_name, n_steps,
-                                                {SLOT_INDEX["mode"]: int(mode)}, inputs)
+        median_ns, max_ns, _ = time_generated_step(build_dir_of(native), spec.model_name, n_steps,
+                                                   {SLOT_INDEX["mode"]: int(mode)}, inputs)
         rows.append(("generated C alone", median_ns / 1000.0, max_ns / 1000.0))
         lines += [f"{mode.name:12s} {how:22s} {median:10.3f} {maximum:10.3f}" for how, median, maximum in rows]
     return lines
@@ -277,9 +278,9 @@ def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
                    builds: BenchBuilds) -> tuple[float, float, float]:
     """(median, 99.9th percentile, maximum) microseconds per step of ``spec``'s generated C, with the
     parameter ``values`` (by FMU name), replaying the rows of ``inputs`` once each."""
-    builds.native(spec)
+    native = builds.native(spec)
     slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
-    median_ns, max_ns, p999_ns = time_generated_step(builds.build_dir(spec), spec.model_name, len(inputs),
+    median_ns, max_ns, p999_ns = time_generated_step(build_dir_of(native), spec.model_name, len(inputs),
                                                      {slots[name]: value for name, value in values.items()}, inputs)
     return median_ns / 1000.0, p999_ns / 1000.0, max_ns / 1000.0
 
