@@ -15,7 +15,8 @@ Algorithms (``h`` the macro step, ``t_k = t_0 + k h`` from the integer k):
   This is the algorithm of libcosim's fixed-step master.
 
 Per FMU and step there is one ``fmi2SetReal`` and one ``fmi2GetReal`` call; value
-references and buffers are prepared once. Every instance is terminated and freed,
+references and buffers are prepared once, and the loop that makes the calls runs in C where it can
+be compiled (:mod:`orchestration.native_loop`), else in Python, with the same results. Every instance is terminated and freed,
 also when a call fails; a failed call ends the run with :class:`RunError`, which
 carries the samples recorded up to then. Connections must join an output to an
 input of the same type (Real) and unit; every name must exist. A value given for an
@@ -39,7 +40,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Union
+from typing import Callable, NamedTuple, Union
 
 import numpy as np
 from fmpy import extract, read_model_description
@@ -47,7 +48,9 @@ from fmpy.fmi2 import FMU2Slave
 
 from fmu_builder.step_rule import SAMPLE_TIME, internal_steps
 
+from . import native_loop
 from .errors import ConfigError, RunError
+from .native_loop import COPY, DO_STEP, GET_REAL, SET_REAL
 from .system import SystemStructure
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -372,17 +375,32 @@ def _record_layout(options: RunOptions, instances: list[_Instance]) -> list[tupl
     return layout
 
 
-class _Calls:
-    """The inner loop's calls of one instance, as (function, arguments, label) prepared once.
+class _Op(NamedTuple):
+    """One prepared call of the inner loop (kinds of :mod:`orchestration.native_loop`): the FMU function (None for
+    a copy), its instance, value references (kept alive here) and count, and the addresses of its values (and of
+    a copy's source); ``label`` names the call in an error."""
 
-    The FMU's functions are called as untyped function objects on fmpy's library handle, with
-    every argument a prepared C object (no per-call conversion, no allocation); the communication point is
-    one shared ``c_double`` updated once per step. Inputs are copied from the shared output
-    buffer in contiguous runs (``memmove``, label None: no status to check).
+    kind: int
+    function: object
+    component: ctypes.c_void_p
+    refs: object
+    count: int
+    values: int
+    source: int = 0
+    label: str | None = None
+
+
+class _Calls:
+    """The inner loop's calls of one instance, prepared once: fetching its outputs into the shared output buffer,
+    feeding its inputs from it, stepping, and setting its inputs that follow arrays from the per-step buffer.
+
+    The FMU's functions are taken as untyped function objects on fmpy's library handle, every argument a
+    prepared C object (no per-call conversion, no allocation). Inputs are copied from the shared output buffer in
+    contiguous runs (or passed in place when they are one run).
     """
 
     def __init__(self, inst: _Instance, values: np.ndarray, offset: int, sources: list[int],
-                 t: ctypes.c_double, h: ctypes.c_double, external: np.ndarray, external_offset: int) -> None:
+                 external: np.ndarray, external_offset: int) -> None:
         dll = inst.slave.dll
 
         def untyped(name: str):  # a fresh function object on fmpy's handle (its own carry argument types)
@@ -403,66 +421,179 @@ class _Calls:
             else:
                 runs.append([start + 8 * position, base + 8 * source, 8, source])
         self.fetch = [] if not inst.output_refs else [
-            (untyped("fmi2GetReal"), (component, out_refs, ctypes.c_size_t(len(inst.output_refs)),
-                                   ctypes.c_void_p(base + 8 * offset)), f"{inst.name}: fmi2GetReal")]
+            _Op(GET_REAL, untyped("fmi2GetReal"), component, out_refs, len(inst.output_refs), base + 8 * offset,
+                label=f"{inst.name}: fmi2GetReal")]
         if len(runs) == 1:  # the inputs sit in the output buffer already, in order: no copy
-            copies, source_of_inputs = [], ctypes.c_void_p(runs[0][1])
+            copies, source_of_inputs = [], runs[0][1]
         else:
-            copies = [(ctypes.memmove, (d, src, n), None) for d, src, n, _ in runs]
-            source_of_inputs = self._inputs
+            copies = [_Op(COPY, None, component, None, n, d, src) for d, src, n, _ in runs]
+            source_of_inputs = start
         self.feed = [] if not pairs else copies + [
-            (untyped("fmi2SetReal"), (component, in_refs, ctypes.c_size_t(len(pairs)), source_of_inputs),
-             f"{inst.name}: fmi2SetReal")]
-        self.step = [(untyped("fmi2DoStep"), (component, t, h, 1), f"{inst.name}: fmi2DoStep")]
+            _Op(SET_REAL, untyped("fmi2SetReal"), component, in_refs, len(pairs), source_of_inputs,
+                label=f"{inst.name}: fmi2SetReal")]
+        self.step = [_Op(DO_STEP, untyped("fmi2DoStep"), component, None, 0, 0, label=f"{inst.name}: fmi2DoStep")]
         # Inputs that follow an array: set from their slice of the per-step buffer ``external``.
         external_refs = (ctypes.c_uint * max(len(inst.external_refs), 1))(*inst.external_refs)
         self.external = [] if not inst.external_refs else [
-            (untyped("fmi2SetReal"), (component, external_refs, ctypes.c_size_t(len(inst.external_refs)),
-                                   ctypes.c_void_p(external.ctypes.data + 8 * external_offset)),
-             f"{inst.name}: fmi2SetReal of its inputs from arrays")]
+            _Op(SET_REAL, untyped("fmi2SetReal"), component, external_refs, len(inst.external_refs),
+                external.ctypes.data + 8 * external_offset, label=f"{inst.name}: fmi2SetReal of its inputs from arrays")]
 
 
 class _CallFailed(RuntimeError):
     """An FMU call of the run returned fmi2Discard, fmi2Error or fmi2Fatal (a RunError for the caller)."""
 
-
-def _execute(program: list) -> None:
-    """Run prepared calls; a status above fmi2Warning raises, naming the call."""
-    for function, arguments, label in program:
-        status = function(*arguments)
-        if label is not None and status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
-            raise _CallFailed(f"{label} returned status {status}")
+    def __init__(self, message: str, k: int, rows: int) -> None:
+        super().__init__(message)
+        self.k, self.rows = k, rows  # the step it failed at, the rows recorded before it
 
 
-#: ``on_step(done, total)`` after each macro step; returning False stops the run there.
+class _PythonLoop:
+    """The inner loop in Python: each prepared call made through ctypes (the reference for :class:`_NativeLoop`,
+    and the loop where no C compiler is at hand)."""
+
+    def __init__(self, programs: tuple[list, list, list], buffers: "_Buffers") -> None:
+        self.t_c, self.h_c = ctypes.c_double(buffers.t0), ctypes.c_double(buffers.h)
+        self.prologue, self.before, self.after = (
+            [self._call(op) for op in program] for program in programs)
+        self.buffers = buffers
+
+    def _call(self, op: _Op) -> tuple:
+        if op.kind == COPY:
+            return ctypes.memmove, (op.values, op.source, op.count), None
+        if op.kind == DO_STEP:
+            return op.function, (op.component, self.t_c, self.h_c, 1), op.label
+        return op.function, (op.component, op.refs, ctypes.c_size_t(op.count), ctypes.c_void_p(op.values)), op.label
+
+    @staticmethod
+    def _execute(program: list, k: int, rows: int) -> None:
+        for function, arguments, label in program:
+            status = function(*arguments)
+            if label is not None and status > 1:  # fmi2Discard, fmi2Error, fmi2Fatal
+                raise _CallFailed(f"{label} returned status {status}", k, rows)
+
+    def run_prologue(self) -> None:
+        self._execute(self.prologue, 0, 0)
+
+    def run_steps(self, first: int, end: int, last: int) -> int:
+        """As ``ppc_run_steps`` of step_loop.c: steps from ``first``; returns after the row of ``last`` (last + 1)
+        or after the steps of end - 1 (end)."""
+        b = self.buffers
+        row_bytes, table_base, values_base = 8 * b.values.size, b.table.ctypes.data, b.values.ctypes.data
+        k = first
+        while True:
+            t = b.t0 + k * b.h
+            self.t_c.value = t
+            if b.schedule.size:
+                b.step_inputs[: b.schedule.shape[1]] = b.schedule[k]
+            self._execute(self.before, k, k)
+            b.times[k] = t
+            ctypes.memmove(table_base + k * row_bytes, values_base, row_bytes)
+            if k == last:
+                return k + 1
+            self._execute(self.after, k, k + 1)
+            k += 1
+            if k == end:
+                return k
+
+
+class _NativeLoop:
+    """The inner loop in C (:mod:`orchestration.native_loop`): the same calls on the same buffers, without a
+    return to Python between them."""
+
+    def __init__(self, library, programs: tuple[list, list, list], buffers: "_Buffers") -> None:
+        self.library = library
+        self.labels = [[op.label for op in program] for program in programs]
+        self.prologue, self.before, self.after = (
+            native_loop.op_array([self._op(op) for op in program]) for program in programs)
+        self.n_prologue, n_before, n_after = (len(program) for program in programs)
+        b = buffers
+        self.loop = native_loop.StepLoop(
+            before=self.before, n_before=n_before, after=self.after, n_after=n_after, t0=b.t0, h=b.h,
+            schedule=b.schedule.ctypes.data if b.schedule.size else None, schedule_width=b.schedule.shape[1],
+            step_inputs=b.step_inputs.ctypes.data, outputs=b.values.ctypes.data, row_length=b.values.size,
+            table=b.table.ctypes.data, times=b.times.ctypes.data)
+        self.t0, self.h = b.t0, b.h
+
+    @staticmethod
+    def _op(op: _Op) -> native_loop.StepOp:
+        function = ctypes.cast(op.function, ctypes.c_void_p).value if op.function is not None else None
+        refs = ctypes.addressof(op.refs) if op.refs is not None else None
+        return native_loop.StepOp(op.kind, function, op.component, refs, op.count, op.values, op.source or None)
+
+    def run_prologue(self) -> None:
+        status = ctypes.c_int(0)
+        failed = self.library.ppc_run_ops(self.prologue, self.n_prologue, self.t0, self.h, ctypes.byref(status))
+        if failed >= 0:
+            raise _CallFailed(f"{self.labels[0][failed]} returned status {status.value}", 0, 0)
+
+    def run_steps(self, first: int, end: int, last: int) -> int:
+        failed, status = ctypes.c_long(-1), ctypes.c_int(0)
+        k = self.library.ppc_run_steps(ctypes.byref(self.loop), first, end, last, ctypes.byref(failed),
+                                       ctypes.byref(status))
+        if failed.value >= 0:
+            before = self.labels[1]
+            if failed.value < len(before):  # before the row of k
+                raise _CallFailed(f"{before[failed.value]} returned status {status.value}", k, k)
+            label = self.labels[2][failed.value - len(before)]
+            raise _CallFailed(f"{label} returned status {status.value}", k, k + 1)
+        return k
+
+
+@dataclass
+class _Buffers:
+    """The memory the inner loop works on: the shared output buffer, the inputs from arrays (a row per t_k) and
+    the one of the current t_k, and the recorded table with its times."""
+
+    t0: float
+    h: float
+    values: np.ndarray
+    schedule: np.ndarray
+    step_inputs: np.ndarray
+    table: np.ndarray
+    times: np.ndarray
+
+
+#: ``on_step(done, total)`` after every ``callback_interval`` macro steps and after the last; returning False stops
+#: the run there.
 StepCallback = Callable[[int, int], Union[bool, None]]
+
+#: Steps between two calls of ``on_step`` by default: rare enough to cost nothing per step, often enough for a
+#: progress bar (0.1 s of simulated time at 1 ms).
+CALLBACK_INTERVAL = 100
 
 
 def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback | None = None,
-             inputs: np.ndarray | None = None, unpacked: dict[Path, Path] | None = None) -> np.ndarray:
+             inputs: np.ndarray | None = None, unpacked: dict[Path, Path] | None = None,
+             callback_interval: int = CALLBACK_INTERVAL) -> np.ndarray:
     """Run ``system`` and return the records: a structured array with ``time`` and each recorded name.
 
     One row per communication point t_0 .. t_N (N = the number of steps), or fewer if
-    ``on_step`` stopped the run. ``inputs`` drives unconnected Real inputs over time: a
-    structured array with ``time`` (s, non-decreasing, its first row at or before t_0) and one
-    field per input, named "component.variable"; at t_k each input takes the value of the
+    ``on_step`` stopped the run: it is called with (steps done, N) after every ``callback_interval``
+    steps and after the last, and returning False keeps the rows up to the point reached. ``inputs`` drives
+    unconnected Real inputs over time: a structured array with ``time`` (s, non-decreasing, its first row at or
+    before t_0) and one field per input, named "component.variable"; at t_k each input takes the value of the
     last row at or before t_k and holds it over the step. ``unpacked`` maps FMU files to folders that already
     hold their extracted contents (a caller running many co-simulations extracts each FMU once); the others
     are extracted for the run.
+
+    The loop runs in C (:mod:`orchestration.native_loop`) where a C compiler is at hand, else in Python; both
+    make the same calls and give the same bits.
 
     Raises :class:`ConfigError` for a bad system, options or inputs (before any FMU is loaded,
     or when an FMU refuses its start values), :class:`RunError` when an FMU call fails (with
     the rows recorded before it).
     """
+    if isinstance(callback_interval, bool) or not isinstance(callback_interval, int) or callback_interval < 1:
+        raise ConfigError(f"callback_interval = {callback_interval!r}: expected a whole number of steps >= 1")
     instances, order = _plan(system, options, inputs)
     n = options.steps()
     values, offsets = _output_buffer(instances)
     recorded = np.array([offsets[c] + s for c, s in _record_layout(options, instances)], dtype=np.intp)
     external, external_offsets = _input_schedule(instances, inputs, options, n)
-    table = np.zeros((n + 1, values.size))  # the whole buffer per row (one memmove); columns picked at the end
-    times = np.zeros(n + 1)
+    # The whole output buffer per row (one copy per step); the recorded columns are picked at the end.
+    buffers = _Buffers(options.start_time, options.step, values, external, np.zeros(max(external.shape[1], 1)),
+                       np.zeros((n + 1, values.size)), np.zeros(n + 1))
     work = Path(tempfile.mkdtemp(prefix="ppc-cosim-"))
-    h, t0 = options.step, options.start_time
     k = done = 0  # step under way, rows recorded
     failed = False
     try:
@@ -472,37 +603,28 @@ def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback
         except ConfigError:
             failed = True
             raise
-        t_c, h_c = ctypes.c_double(t0), ctypes.c_double(h)
-        step_inputs = np.zeros(max(external.shape[1], 1))  # the inputs from arrays at the current t_k
         calls = [_Calls(inst, values, int(offsets[i]), [int(offsets[c]) + s for c, s in inst.input_sources],
-                        t_c, h_c, step_inputs, external_offsets[i]) for i, inst in enumerate(instances)]
-        prologue, before, after = _programs(calls, order, options.algorithm, instances)
-        _execute(prologue)
-        row_bytes, table_base, values_base = 8 * values.size, table.ctypes.data, values.ctypes.data
+                        buffers.step_inputs, external_offsets[i]) for i, inst in enumerate(instances)]
+        programs = _programs(calls, order, options.algorithm, instances)
+        library = native_loop.load()
+        loop = _NativeLoop(library, programs, buffers) if library is not None else _PythonLoop(programs, buffers)
+        loop.run_prologue()
         last = n  # the last row to record; on_step may bring it forward
-        for k in range(n + 1):
-            t = t0 + k * h
-            t_c.value = t
-            if external.size:
-                step_inputs[: external.shape[1]] = external[k]
-            _execute(before)
-            times[k] = t
-            ctypes.memmove(table_base + k * row_bytes, values_base, row_bytes)
-            done = k + 1
-            if k == last:
+        while True:
+            k = done = loop.run_steps(k, min(k + callback_interval, n), last)
+            if k > last:
                 break
-            _execute(after)
-            if on_step is not None and on_step(k + 1, n) is False:
-                last = k + 1  # record the point reached, then stop
+            if on_step is not None and on_step(k, n) is False:
+                last = k  # record the point reached, then stop
         failure = None
     except _CallFailed as error:  # anything else (a bug, an exception of on_step) keeps its traceback
-        failed = True
-        failure = f"at t = {t0 + k * h:.6g} s (step {k}): {error}"
+        failed, done = True, error.rows
+        failure = f"at t = {options.start_time + error.k * options.step:.6g} s (step {error.k}): {error}"
     finally:
         for inst in instances:
             _release(inst, terminate=not failed)
         shutil.rmtree(work, ignore_errors=True)
-    records = _records(options, times[:done], table[:done], recorded)
+    records = _records(options, buffers.times[:done], buffers.table[:done], recorded)
     if failure is not None:
         raise RunError(failure, records)
     return records

@@ -98,7 +98,8 @@ def test_run_scenario_returns_what_simulate_returns(native_fmus, tmp_path):
 
 
 def test_on_step_can_stop_a_run_and_the_fmus_are_released(native_fmus):
-    """Returning False after step 10 keeps rows t_0..t_10; the same system then runs again in full."""
+    """Called every 5 steps, returning False after step 10 keeps rows t_0..t_10; the same system then runs
+    again in full."""
     scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
     seen = []
 
@@ -106,11 +107,22 @@ def test_on_step_can_stop_a_run_and_the_fmus_are_released(native_fmus):
         seen.append((done, total))
         return done < 10
 
-    records = o.simulate(scenario.system, scenario.options, on_step=stop_after_ten)
+    records = o.simulate(scenario.system, scenario.options, on_step=stop_after_ten, callback_interval=5)
     assert len(records) == 11
-    assert seen[-1] == (10, scenario.options.steps())
+    assert seen == [(5, scenario.options.steps()), (10, scenario.options.steps())]
     full = o.simulate(scenario.system, scenario.options)
     assert records.tobytes() == full[:11].tobytes()
+
+
+def test_on_step_is_called_every_interval_and_after_the_last_step(native_fmus):
+    scenario = o.read_scenario(EXAMPLE1, fmu_dir=native_fmus)
+    n = scenario.options.steps()
+    seen = []
+    o.simulate(scenario.system, scenario.options, on_step=lambda done, total: seen.append(done),
+               callback_interval=300)
+    assert seen == list(range(300, n, 300)) + [n]
+    with pytest.raises(o.ConfigError, match=r"callback_interval = 0: expected a whole number of steps >= 1"):
+        o.simulate(scenario.system, scenario.options, callback_interval=0)
 
 
 def _arx_system(native_fmus, T):

@@ -386,3 +386,63 @@ def test_the_figure_draws_each_line_from_its_pixel_envelope():
         assert kept.max() == y[start:stop].max() and kept.min() == y[start:stop].min()
     short_t, short_y = envelope(t[:900], y[:900], bins=500)
     assert np.array_equal(short_t, t[:900]) and np.array_equal(short_y, y[:900])
+
+
+def _both_loops(monkeypatch, run):
+    """``run()`` with the master's loop in C, then in Python; (C result, Python result)."""
+    from orchestration import native_loop
+
+    assert native_loop.load() is not None, "the C loop could not be built: a C compiler (CC, default cc) is needed"
+    in_c = run()
+    with monkeypatch.context() as patch:
+        patch.setattr(native_loop, "load", lambda: None)
+        in_python = run()
+    return in_c, in_python
+
+
+@pytest.mark.parametrize("name, algorithm, seconds", [("example3_pid_ff_ppc", "gauss-seidel", 1.0),
+                                                      ("example3_pid_ff", "jacobi", 1.0),
+                                                      ("example1_osac_ppc_q300_delayed", "jacobi", None),
+                                                      ("example2_improved_lambda02", "gauss-seidel", None)])
+def test_the_loop_in_c_makes_the_same_calls_as_the_loop_in_python(fmus, monkeypatch, name, algorithm, seconds):
+    """Bit for bit: the same calls in the same order on the same buffers (a reordered or skipped call, a wrong
+    buffer offset or a t_k rounded otherwise in C would show), stopped by a callback or not."""
+    scenario = example3(fmus, name)
+    options = dataclasses.replace(scenario.options, algorithm=algorithm,
+                                  stop_time=seconds if seconds is not None else scenario.options.stop_time)
+    in_c, in_python = _both_loops(monkeypatch, lambda: simulate(scenario.system, options))
+    assert in_c.dtype == in_python.dtype and in_c.tobytes() == in_python.tobytes()
+    stop = lambda done, total: done < 70  # noqa: E731
+    in_c, in_python = _both_loops(monkeypatch, lambda: simulate(scenario.system, options, stop, callback_interval=7))
+    assert len(in_c) == 71 and in_c.tobytes() == in_python.tobytes()
+
+
+def test_the_loop_in_c_fails_where_the_loop_in_python_fails(fmus, monkeypatch):
+    """The overflowing ARX plant of the tests above: the same message and the same rows from both loops."""
+    components = (Component("plant", fmus / "ARXPlant.fmu", {"na": 1, "nb": 1, "a[1]": -3.0, "b[1]": 0.0,
+                                                               "y_0": 1.0, "T": 1e-3}),
+                  Component("controller", fmus / "PPCSisoController.fmu", {"T": 1e-3}))
+    system = SystemStructure("overflow", components, (Connection("plant", "y", "controller", "y"),))
+
+    def failure():
+        with pytest.raises(RunError) as error:
+            simulate(system, RunOptions(stop_time=1.0, record=("plant.y", "controller.u")))
+        return str(error.value), error.value.results
+
+    (c_message, c_rows), (py_message, py_rows) = _both_loops(monkeypatch, failure)
+    assert c_message == py_message and "step 646" in c_message
+    assert len(c_rows) == 647 and c_rows.tobytes() == py_rows.tobytes()
+
+
+def test_without_a_c_compiler_the_loop_is_not_built(monkeypatch, tmp_path):
+    from orchestration import native_loop
+
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("PPC_COSIM_CACHE", str(tmp_path / "cache"))
+    native_loop.load.cache_clear()
+    try:
+        assert native_loop.load() is None
+    finally:
+        monkeypatch.undo()
+        native_loop.load.cache_clear()
+    assert native_loop.load() is not None

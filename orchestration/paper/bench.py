@@ -368,7 +368,7 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
 
     Both load, initialize and run the same FMUs from the same .ssd; ours also records the
     scenario's 24 outputs at every step, libcosim records nothing. Our run time is taken
-    between the first and the last step (a progress callback), libcosim's around its step call.
+    between the first progress callback and the last, libcosim's around its step call.
     """
     from ..master import simulate
     from .report import SCENARIO_DIR
@@ -381,12 +381,13 @@ def time_cosimulation(engine: str, fmu_dir: Path, work: Path) -> tuple[float, fl
         marks = {}
 
         def progress(done: int, total: int) -> None:
-            if done in (1, total):
-                marks[done] = time.perf_counter()
+            marks[done] = time.perf_counter()
 
         simulate(scenario.system, scenario.options, progress)
-        # The first step's share of the loading time is counted with the loading.
-        return marks[1] - start, (marks[n] - marks[1]) * n / (n - 1), n
+        # The first callback's steps (CALLBACK_INTERVAL) are counted with the loading; the run's time per step
+        # is that of the steps after them.
+        first = min(marks)
+        return marks[first] - start, (marks[n] - marks[first]) * n / (n - first), n
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 

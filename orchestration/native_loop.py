@@ -1,0 +1,97 @@
+"""The master's inner loop compiled to C (``step_loop.c``), so that a macro step costs the FMUs' calls and not
+Python's: the same calls as the Python loop of :mod:`orchestration.master`, in the same order, on the same
+buffers, so both give the same bits (tested).
+
+The library is compiled once per source and compiler, with the C compiler of ``CC`` (default ``cc``), into
+``$PPC_COSIM_CACHE`` (default ``$XDG_CACHE_HOME/ppc-cosim``, else ``~/.cache/ppc-cosim``); a Dask worker on
+another machine compiles its own. Without a compiler :func:`load` returns None and the master runs its loop in
+Python (slower per step, the same results).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("step_loop.c")
+
+#: The kinds of operation of ``step_loop.c``.
+COPY, SET_REAL, GET_REAL, DO_STEP = 0, 1, 2, 3
+
+
+class StepOp(ctypes.Structure):
+    """One prepared call (``step_op`` of step_loop.c): COPY moves ``count`` bytes from ``source`` to
+    ``values``; SET_REAL / GET_REAL pass ``count`` values of ``refs`` from / into ``values``; DO_STEP steps
+    ``component`` from the loop's t_k over h."""
+
+    _fields_ = [("kind", ctypes.c_int), ("function", ctypes.c_void_p), ("component", ctypes.c_void_p),
+                ("refs", ctypes.c_void_p), ("count", ctypes.c_size_t), ("values", ctypes.c_void_p),
+                ("source", ctypes.c_void_p)]
+
+
+class StepLoop(ctypes.Structure):
+    """The whole loop (``step_loop`` of step_loop.c): the calls before and after recording, t_0 and h (s), the
+    schedule of inputs from arrays, the output buffer recorded at each t_k and the table it is recorded into."""
+
+    _fields_ = [("before", ctypes.POINTER(StepOp)), ("n_before", ctypes.c_size_t),
+                ("after", ctypes.POINTER(StepOp)), ("n_after", ctypes.c_size_t),
+                ("t0", ctypes.c_double), ("h", ctypes.c_double),
+                ("schedule", ctypes.c_void_p), ("schedule_width", ctypes.c_size_t),
+                ("step_inputs", ctypes.c_void_p), ("outputs", ctypes.c_void_p), ("row_length", ctypes.c_size_t),
+                ("table", ctypes.c_void_p), ("times", ctypes.c_void_p)]
+
+
+def op_array(ops: list[StepOp]) -> ctypes.Array:
+    """The operations as a C array (at least one element, so that an empty list is a valid pointer)."""
+    array = (StepOp * max(len(ops), 1))()
+    for i, op in enumerate(ops):
+        array[i] = op
+    return array
+
+
+def _cache_dir() -> Path:
+    if os.environ.get("PPC_COSIM_CACHE"):
+        return Path(os.environ["PPC_COSIM_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "ppc-cosim"
+
+
+def _compile(compiler: str, target: Path) -> bool:
+    """Compile the loop into ``target`` (atomically: workers of one machine may race); False if it cannot."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as folder:
+        built = Path(folder) / target.name
+        command = [compiler, "-O2", "-std=c99", "-shared", "-fPIC", "-ffp-contract=off", "-o", str(built), str(SOURCE)]
+        try:
+            subprocess.run(command, check=True, capture_output=True)
+        except (OSError, subprocess.CalledProcessError):
+            return False
+        os.replace(built, target)
+    return True
+
+
+@functools.lru_cache(maxsize=None)
+def load() -> ctypes.CDLL | None:
+    """The compiled loop, its functions typed; None where no C compiler can build it."""
+    compiler = os.environ.get("CC", "cc")
+    key = hashlib.sha256(SOURCE.read_bytes() + f"{compiler} {platform.machine()}".encode()).hexdigest()[:16]
+    target = _cache_dir() / f"step_loop-{key}.so"
+    try:
+        if not target.is_file() and not _compile(compiler, target):
+            return None
+        library = ctypes.CDLL(str(target))
+    except OSError:
+        return None
+    library.ppc_run_ops.argtypes = [ctypes.POINTER(StepOp), ctypes.c_size_t, ctypes.c_double, ctypes.c_double,
+                                    ctypes.POINTER(ctypes.c_int)]
+    library.ppc_run_ops.restype = ctypes.c_long
+    library.ppc_run_steps.argtypes = [ctypes.POINTER(StepLoop), ctypes.c_long, ctypes.c_long, ctypes.c_long,
+                                      ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_int)]
+    library.ppc_run_steps.restype = ctypes.c_long
+    return library
