@@ -16,8 +16,8 @@ Algorithms (``h`` the macro step, ``t_k = t_0 + k h`` from the integer k):
 
 Per FMU and step there is one ``fmi2SetReal`` and one ``fmi2GetReal`` call; value
 references and buffers are prepared once, and the loop that makes the calls runs in C where it can
-be compiled (:mod:`orchestration.native_loop`), else in Python, with the same results. Every instance is terminated and freed,
-also when a call fails; a failed call ends the run with :class:`RunError`, which
+be compiled (:mod:`orchestration.native`), else in Python, with the same results. Every
+instance is terminated and freed, also when a call fails; a failed call ends the run with :class:`RunError`, which
 carries the samples recorded up to then. Connections must join an output to an
 input of the same type (Real) and unit; every name must exist. A value given for an
 unconnected input (in the .ssd's parameter bindings or the scenario) is set before
@@ -48,9 +48,9 @@ from fmpy.fmi2 import FMU2Slave
 
 from fmu_builder.step_rule import SAMPLE_TIME, internal_steps
 
-from . import native_loop
+from . import native
 from .errors import ConfigError, RunError
-from .native_loop import COPY, DO_STEP, GET_REAL, SET_REAL
+from .native import COPY, DO_STEP, GET_REAL, SET_REAL
 from .system import SystemStructure
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -376,7 +376,7 @@ def _record_layout(options: RunOptions, instances: list[_Instance]) -> list[tupl
 
 
 class _Op(NamedTuple):
-    """One prepared call of the inner loop (kinds of :mod:`orchestration.native_loop`): the FMU function (None for
+    """One prepared call of the inner loop (kinds of :mod:`orchestration.native`): the FMU function (None for
     a copy), its instance, value references (kept alive here) and count, and the addresses of its values (and of
     a copy's source); ``label`` names the call in an error."""
 
@@ -497,17 +497,17 @@ class _PythonLoop:
 
 
 class _NativeLoop:
-    """The inner loop in C (:mod:`orchestration.native_loop`): the same calls on the same buffers, without a
+    """The inner loop in C (:mod:`orchestration.native`): the same calls on the same buffers, without a
     return to Python between them."""
 
     def __init__(self, library, programs: tuple[list, list, list], buffers: "_Buffers") -> None:
         self.library = library
         self.labels = [[op.label for op in program] for program in programs]
         self.prologue, self.before, self.after = (
-            native_loop.op_array([self._op(op) for op in program]) for program in programs)
+            native.op_array([self._op(op) for op in program]) for program in programs)
         self.n_prologue, n_before, n_after = (len(program) for program in programs)
         b = buffers
-        self.loop = native_loop.StepLoop(
+        self.loop = native.StepLoop(
             before=self.before, n_before=n_before, after=self.after, n_after=n_after, t0=b.t0, h=b.h,
             schedule=b.schedule.ctypes.data if b.schedule.size else None, schedule_width=b.schedule.shape[1],
             step_inputs=b.step_inputs.ctypes.data, outputs=b.values.ctypes.data, row_length=b.values.size,
@@ -515,10 +515,10 @@ class _NativeLoop:
         self.t0, self.h = b.t0, b.h
 
     @staticmethod
-    def _op(op: _Op) -> native_loop.StepOp:
+    def _op(op: _Op) -> native.StepOp:
         function = ctypes.cast(op.function, ctypes.c_void_p).value if op.function is not None else None
         refs = ctypes.addressof(op.refs) if op.refs is not None else None
-        return native_loop.StepOp(op.kind, function, op.component, refs, op.count, op.values, op.source or None)
+        return native.StepOp(op.kind, function, op.component, refs, op.count, op.values, op.source or None)
 
     def run_prologue(self) -> None:
         status = ctypes.c_int(0)
@@ -576,7 +576,7 @@ def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback
     hold their extracted contents (a caller running many co-simulations extracts each FMU once); the others
     are extracted for the run.
 
-    The loop runs in C (:mod:`orchestration.native_loop`) where a C compiler is at hand, else in Python; both
+    The loop runs in C (:mod:`orchestration.native`) where a C compiler is at hand, else in Python; both
     make the same calls and give the same bits.
 
     Raises :class:`ConfigError` for a bad system, options or inputs (before any FMU is loaded,
@@ -606,7 +606,7 @@ def simulate(system: SystemStructure, options: RunOptions, on_step: StepCallback
         calls = [_Calls(inst, values, int(offsets[i]), [int(offsets[c]) + s for c, s in inst.input_sources],
                         buffers.step_inputs, external_offsets[i]) for i, inst in enumerate(instances)]
         programs = _programs(calls, order, options.algorithm, instances)
-        library = native_loop.load()
+        library = native.load()
         loop = _NativeLoop(library, programs, buffers) if library is not None else _PythonLoop(programs, buffers)
         loop.run_prologue()
         last = n  # the last row to record; on_step may bring it forward

@@ -1,22 +1,22 @@
 """MATLAB level 5 MAT-files of column vectors and a list of names, written with the standard library and numpy.
 
 The results folder needs nothing more, and importing scipy's writer costs more than writing the file. The
-layout is the MAT-File Format's (MathWorks): a 128-byte header, then one compressed data element per variable
-(zlib around a matrix element: array flags, dimensions, name, the doubles, each padded to 8 bytes). MATLAB,
+layout is the MAT-File Format's (MathWorks): a 128-byte header, then one matrix element per variable (array
+flags, dimensions, name, the doubles, each padded to 8 bytes). The elements are not compressed: a run's
+doubles barely compress (1.4 of 2.0 MB for Example 3) and zlib took longer than the rest of the file. MATLAB,
 Octave and ``scipy.io.loadmat`` read it.
 """
 
 from __future__ import annotations
 
 import struct
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 # Data types and array classes of the format.
-_INT8, _INT32, _UINT16, _UINT32, _DOUBLE, _MATRIX, _COMPRESSED = 1, 5, 4, 6, 9, 14, 15
+_INT8, _INT32, _UINT16, _UINT32, _DOUBLE, _MATRIX = 1, 5, 4, 6, 9, 14
 _CELL_CLASS, _CHAR_CLASS, _DOUBLE_CLASS = 1, 4, 6
 
 
@@ -47,12 +47,6 @@ def write_mat(path: Path, columns: Mapping[str, np.ndarray], texts: Mapping[str,
         for name, values in columns.items():
             values = np.ascontiguousarray(values, dtype="<f8").ravel()
             matrix = _matrix(name, _DOUBLE_CLASS, (len(values), 1), _element(_DOUBLE, values.tobytes()))
-            handle.write(_compressed(matrix))
+            handle.write(matrix)
         for name, strings in (texts or {}).items():
-            handle.write(_compressed(_matrix(name, _CELL_CLASS, (1, len(strings)), b"".join(map(_text, strings)))))
-
-
-def _compressed(matrix: bytes) -> bytes:
-    """The compressed element of a matrix element (no padding after it: its byte count says where it ends)."""
-    packed = zlib.compress(matrix)
-    return struct.pack("<II", _COMPRESSED, len(packed)) + packed
+            handle.write(_matrix(name, _CELL_CLASS, (1, len(strings)), b"".join(map(_text, strings))))

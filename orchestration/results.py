@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import native
 from .matfile import write_mat
 from .metrics import tracking_metrics
 from .scenario import Scenario, Tracking
@@ -72,6 +73,17 @@ def _versions() -> dict[str, str]:
     return versions
 
 
+def csv_rows(table: np.ndarray) -> bytes:
+    """The rows of results.csv: each value "%.17g" (17 significant digits, the double read back exactly; NaN as
+    "nan"), comma-separated, a newline after each row. Formatted in C where :mod:`orchestration.native` is built,
+    else in Python: the same bytes."""
+    rows = native.csv_rows(table)
+    if rows is not None:
+        return rows
+    row_format = ",".join(["%.17g"] * table.shape[1]) + "\n"
+    return "".join(row_format % tuple(row) for row in table.tolist()).encode("ascii")
+
+
 def write_results(scenario: Scenario, records: np.ndarray, wall_time: float | None = None,
                   error: str | None = None, figures: bool = True) -> Path:
     """Write every file of the module docstring into ``scenario.output``; returns the folder.
@@ -84,10 +96,9 @@ def write_results(scenario: Scenario, records: np.ndarray, wall_time: float | No
     out.mkdir(parents=True, exist_ok=True)
     names = list(records.dtype.names)
     table = np.column_stack([records[n] for n in names]) if len(records) else np.zeros((0, len(names)))
-    row_format = ",".join(["%.17g"] * len(names)) + "\n"  # the bytes of f"{v:.17g}", formatted a row at a time
-    with open(out / "results.csv", "w", encoding="utf-8", newline="\n") as handle:
-        handle.write(",".join(names) + "\n")
-        handle.writelines(row_format % tuple(row) for row in table.tolist())
+    with open(out / "results.csv", "wb") as handle:
+        handle.write((",".join(names) + "\n").encode("utf-8"))
+        handle.write(csv_rows(table))
     write_mat(out / "results.mat", {matlab_name(n): records[n] for n in names}, {"names": names})
 
     metrics = {}

@@ -389,17 +389,19 @@ def test_the_figure_draws_each_line_from_its_pixel_envelope():
 
 
 def _both_loops(monkeypatch, run):
-    """``run()`` with the master's loop in C, then in Python; (C result, Python result)."""
-    from orchestration import native_loop
+    """``run()`` with the orchestrator's C library (the master's loop, the CSV rows), then without it (both in
+    Python); (C result, Python result)."""
+    from orchestration import native
 
-    assert native_loop.load() is not None, "the C loop could not be built: a C compiler (CC, default cc) is needed"
+    assert native.load() is not None, "the C library could not be built: a C compiler (CC, default cc) is needed"
     in_c = run()
     with monkeypatch.context() as patch:
-        patch.setattr(native_loop, "load", lambda: None)
+        patch.setattr(native, "load", lambda: None)
         in_python = run()
     return in_c, in_python
 
 
+@pytest.mark.plumbing
 @pytest.mark.parametrize("name, algorithm, seconds", [("example3_pid_ff_ppc", "gauss-seidel", 1.0),
                                                       ("example3_pid_ff", "jacobi", 1.0),
                                                       ("example1_osac_ppc_q300_delayed", "jacobi", None),
@@ -417,6 +419,7 @@ def test_the_loop_in_c_makes_the_same_calls_as_the_loop_in_python(fmus, monkeypa
     assert len(in_c) == 71 and in_c.tobytes() == in_python.tobytes()
 
 
+@pytest.mark.plumbing
 def test_the_loop_in_c_fails_where_the_loop_in_python_fails(fmus, monkeypatch):
     """The overflowing ARX plant of the tests above: the same message and the same rows from both loops."""
     components = (Component("plant", fmus / "ARXPlant.fmu", {"na": 1, "nb": 1, "a[1]": -3.0, "b[1]": 0.0,
@@ -435,14 +438,36 @@ def test_the_loop_in_c_fails_where_the_loop_in_python_fails(fmus, monkeypatch):
 
 
 def test_without_a_c_compiler_the_loop_is_not_built(monkeypatch, tmp_path):
-    from orchestration import native_loop
+    from orchestration import native
 
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
     monkeypatch.setenv("PPC_COSIM_CACHE", str(tmp_path / "cache"))
-    native_loop.load.cache_clear()
+    native.load.cache_clear()
     try:
-        assert native_loop.load() is None
+        assert native.load() is None
     finally:
         monkeypatch.undo()
-        native_loop.load.cache_clear()
-    assert native_loop.load() is not None
+        native.load.cache_clear()
+    assert native.load() is not None
+
+
+def test_the_csv_rows_in_c_are_the_bytes_of_the_python_formatting(monkeypatch):
+    """Doubles of every magnitude, subnormals, signed zeros, infinities and NaNs of both signs: "%.17g" from
+    glibc and from Python must agree byte for byte (a wrong precision, a "-nan" or a lost separator would show),
+    and each value must read back exactly."""
+    from orchestration.results import csv_rows
+
+    rng = np.random.default_rng(7)
+    bits = rng.integers(0, 2**63, size=20000, dtype=np.int64)
+    bits[::2] |= np.int64(-2**63)  # half of them negative
+    table = bits.view(np.float64)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 5e-324, -5e-324, 2.2250738585072014e-308,
+                        1.7976931348623157e308, 1e16, 1e15, 123456.0, 0.1, 1e-5, 1e-4, 3.0, -1.5])
+    table = np.concatenate([table, special, rng.normal(size=1982) * 10.0 ** rng.integers(-30, 30, size=1982)])
+    table = table.reshape(-1, 8)
+    in_c, in_python = _both_loops(monkeypatch, lambda: csv_rows(table))
+    assert in_c == in_python
+    back = np.array([[float(v) for v in line.split(",")] for line in in_c.decode().splitlines()])
+    finite = np.isfinite(table)
+    assert back.shape == table.shape and np.array_equal(back[finite], table[finite])
+    assert np.array_equal(np.isnan(back), np.isnan(table))

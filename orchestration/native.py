@@ -1,11 +1,14 @@
-"""The master's inner loop compiled to C (``step_loop.c``), so that a macro step costs the FMUs' calls and not
-Python's: the same calls as the Python loop of :mod:`orchestration.master`, in the same order, on the same
-buffers, so both give the same bits (tested).
+"""The orchestrator's two hot loops compiled to C, so that a run costs its FMUs' work and not the interpreter's:
+
+* ``step_loop.c``, the master's inner loop: the same calls as the Python loop of :mod:`orchestration.master`, in
+  the same order, on the same buffers, so both give the same bits (tested);
+* ``csv_rows.c``, the rows of results.csv: the same bytes as the Python formatting of
+  :mod:`orchestration.results` (tested).
 
 The library is compiled once per source and compiler, with the C compiler of ``CC`` (default ``cc``), into
 ``$PPC_COSIM_CACHE`` (default ``$XDG_CACHE_HOME/ppc-cosim``, else ``~/.cache/ppc-cosim``); a Dask worker on
-another machine compiles its own. Without a compiler :func:`load` returns None and the master runs its loop in
-Python (slower per step, the same results).
+another machine compiles its own. Without a compiler :func:`load` returns None and both loops run in Python
+(slower, the same results).
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-SOURCE = Path(__file__).with_name("step_loop.c")
+import numpy as np
+
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("step_loop.c", "csv_rows.c"))
 
 #: The kinds of operation of ``step_loop.c``.
 COPY, SET_REAL, GET_REAL, DO_STEP = 0, 1, 2, 3
@@ -63,11 +68,12 @@ def _cache_dir() -> Path:
 
 
 def _compile(compiler: str, target: Path) -> bool:
-    """Compile the loop into ``target`` (atomically: workers of one machine may race); False if it cannot."""
+    """Compile the library into ``target`` (atomically: workers of one machine may race); False if it cannot."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as folder:
         built = Path(folder) / target.name
-        command = [compiler, "-O2", "-std=c99", "-shared", "-fPIC", "-ffp-contract=off", "-o", str(built), str(SOURCE)]
+        command = [compiler, "-O2", "-std=c99", "-shared", "-fPIC", "-ffp-contract=off", "-o", str(built),
+                   *map(str, SOURCES)]
         try:
             subprocess.run(command, check=True, capture_output=True)
         except (OSError, subprocess.CalledProcessError):
@@ -78,10 +84,11 @@ def _compile(compiler: str, target: Path) -> bool:
 
 @functools.lru_cache(maxsize=None)
 def load() -> ctypes.CDLL | None:
-    """The compiled loop, its functions typed; None where no C compiler can build it."""
+    """The compiled library, its functions typed; None where no C compiler can build it."""
     compiler = os.environ.get("CC", "cc")
-    key = hashlib.sha256(SOURCE.read_bytes() + f"{compiler} {platform.machine()}".encode()).hexdigest()[:16]
-    target = _cache_dir() / f"step_loop-{key}.so"
+    key = hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES)
+                         + f"{compiler} {platform.machine()}".encode()).hexdigest()[:16]
+    target = _cache_dir() / f"ppc-cosim-native-{key}.so"
     try:
         if not target.is_file() and not _compile(compiler, target):
             return None
@@ -94,4 +101,20 @@ def load() -> ctypes.CDLL | None:
     library.ppc_run_steps.argtypes = [ctypes.POINTER(StepLoop), ctypes.c_long, ctypes.c_long, ctypes.c_long,
                                       ctypes.POINTER(ctypes.c_long), ctypes.POINTER(ctypes.c_int)]
     library.ppc_run_steps.restype = ctypes.c_long
+    library.ppc_csv_capacity.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+    library.ppc_csv_capacity.restype = ctypes.c_size_t
+    library.ppc_format_csv.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_char_p]
+    library.ppc_format_csv.restype = ctypes.c_size_t
     return library
+
+
+def csv_rows(table: np.ndarray) -> bytes | None:
+    """The rows of ``table`` (2-D doubles) as results.csv has them, each value "%.17g"; None without the library."""
+    library = load()
+    if library is None:
+        return None
+    table = np.ascontiguousarray(table, dtype=np.float64)
+    rows, columns = table.shape
+    text = ctypes.create_string_buffer(library.ppc_csv_capacity(rows, columns))
+    size = library.ppc_format_csv(table.ctypes.data, rows, columns, text)
+    return text.raw[:size]
