@@ -50,6 +50,7 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -365,12 +366,13 @@ def _check_resumed(sweep: Sweep, done: list[dict], table: Path) -> None:
 
 
 def run_sweep(sweep: Sweep, scheduler: str = "local", workers: int | None = None,
-              progress: bool = True, figures: bool = True) -> list[dict]:
+              progress: bool | Callable[[int, int], None] = True, figures: bool = True) -> list[dict]:
     """Run the samples of ``sweep`` missing from its table; returns every row, sorted by sample.
 
     ``scheduler``: ``local`` (an embedded LocalCluster of ``workers`` processes, default one per core),
-    ``none`` (serially in this process), or a Dask scheduler's address (``tcp://host:8786``). With
-    ``figures``, the summary figures of :func:`orchestration.sweep_figures.plot_sweep` in its folder.
+    ``none`` (serially in this process), or a Dask scheduler's address (``tcp://host:8786``). ``progress``: a
+    progress bar on stderr, or ``progress(done, total)`` called as each row is written. With ``figures``, the
+    summary figures of :func:`orchestration.sweep_figures.plot_sweep` in its folder.
     """
     sweep.output.mkdir(parents=True, exist_ok=True)
     table = sweep.output / "table.csv"
@@ -380,7 +382,7 @@ def run_sweep(sweep: Sweep, scheduler: str = "local", workers: int | None = None
     todo = [i for i in range(len(sweep.plan)) if i not in finished]
     columns = None if not done else list(done[0])
     files = bundle(sweep)
-    bar = ProgressBar(sweep.path.stem, delay=0.0 if progress else math.inf)
+    bar = progress if callable(progress) else ProgressBar(sweep.path.stem, delay=0.0 if progress else math.inf)
     count = len(finished)
 
     with open(table, "a", newline="", encoding="utf-8") as handle:

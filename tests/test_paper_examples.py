@@ -4,6 +4,7 @@ paper command."""
 from __future__ import annotations
 
 import csv
+import math
 import re
 import shutil
 from pathlib import Path
@@ -274,11 +275,13 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     cosim = [row for row in rows if row[:1] in (["native"], ["pythonfmu"])]
     # ours, libcosim, their ratio; for the native FMUs also the FMUs' own C and each master's overhead
     assert [row[0] for row in cosim] == [kind for kind in cosim_kinds for _ in range(6 if kind == "native" else 3)]
-    assert all(float(row[-1]) > 0 for row in cosim)
+    # Times are positive; an overhead (a run's time per step minus the FMUs' C timed alone) is a difference of two
+    # measurements, which noise may bring below 0.
+    assert all(float(row[-1]) > 0 if row[-2] != "overhead" else math.isfinite(float(row[-1])) for row in cosim)
     end_to_end = [row for row in rows if row[:1] in (["with"], ["without"])]
     assert [row[0] for row in end_to_end] == ["with", "without"] and all(float(v) > 0 for row in end_to_end
                                                                        for v in row[1:])
-    sweeps = [row for row in rows if len(row) == 7 and row[0] in ("1", "2")]
+    sweeps = [row for row in rows if len(row) == 8 and row[0] in ("1", "2")]
     assert [row[0] for row in sweeps] == ["1", "2"] and all(float(v) > 0 for row in sweeps for v in row[1:])
 
 

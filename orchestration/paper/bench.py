@@ -434,20 +434,21 @@ def cosim_bench_lines(builds: BenchBuilds, repeats: int = NATIVE_REPEATS, with_t
             if label == "native":
                 lines += _overhead_lines(builds, runs)
         lines += [""] + end_to_end_lines(native, work / "end_to_end", repeats)
-        lines += [""] + sweep_lines(native, work / "sweeps", 4 if repeats == 1 else 16)
+        lines += [""] + sweep_lines(native, work / "sweeps", 4 if repeats == 1 else 48)
     return lines
 
 
 def sweep_lines(fmu_dir: Path, work: Path, samples: int) -> list[str]:
     """Sweep throughput: ``samples`` Example 3 runs (10 s each, the hip's Kp varied) on a LocalCluster of 1 and
-    of 2 workers, started afresh for each; samples per second (the cluster's start included), and the median
-    time of a sample on its worker against that of its co-simulation."""
+    of 2 workers, started afresh for each. Samples per second over the whole sweep (the cluster's start
+    included) and once it runs (between the first and the last row written: (samples - 1) rows in that time);
+    the speed-up from the latter; the median time of a sample on its worker against that of its co-simulation."""
     from ..sweep import read_sweep, run_sweep
 
     scenario = Path(__file__).resolve().parent.parent / "scenarios" / f"{COSIM_SCENARIO}.toml"
     lines = [f"Sweep of {samples} {COSIM_SCENARIO} runs (ppc-cosim sweep, LocalCluster)",
-             f"{'workers':8s} {'total_s':>8s} {'samples_per_s':>14s} {'speed_up':>9s} {'sample_s':>9s} "
-             f"{'cosim_s':>8s} {'sample/cosim':>13s}"]
+             f"{'workers':8s} {'total_s':>8s} {'all_per_s':>10s} {'running_per_s':>14s} {'speed_up':>9s} "
+             f"{'sample_s':>9s} {'cosim_s':>8s} {'sample/cosim':>13s}"]
     rates = {}
     for workers in (1, 2):
         work.mkdir(parents=True, exist_ok=True)
@@ -455,13 +456,15 @@ def sweep_lines(fmu_dir: Path, work: Path, samples: int) -> list[str]:
         path.write_text(f'scenario = "{scenario}"\nmethod = "uniform"\nsamples = {samples}\n'
                         f'output = "{work / f"out_{workers}"}"\n[[parameter]]\nname = "controller.Kp[1]"\n'
                         'low = 250.0\nhigh = 350.0\n', encoding="utf-8")
+        written = []
         start = time.perf_counter()
-        rows = run_sweep(read_sweep(path, fmu_dir), "local", workers, progress=False, figures=False)
+        rows = run_sweep(read_sweep(path, fmu_dir), "local", workers,
+                         progress=lambda done, total: written.append(time.perf_counter()), figures=False)
         total = time.perf_counter() - start
-        rates[workers] = samples / total
+        rates[workers] = (len(written) - 1) / (written[-1] - written[0])
         sample, cosim = (float(np.median([row[key] for row in rows])) for key in ("wall_s", "cosim_s"))
-        lines.append(f"{workers:<8d} {total:8.2f} {rates[workers]:14.2f} {rates[workers] / rates[1]:9.2f} "
-                     f"{sample:9.3f} {cosim:8.3f} {sample / cosim:13.2f}")
+        lines.append(f"{workers:<8d} {total:8.2f} {samples / total:10.2f} {rates[workers]:14.2f} "
+                     f"{rates[workers] / rates[1]:9.2f} {sample:9.3f} {cosim:8.3f} {sample / cosim:13.2f}")
     return lines
 
 
