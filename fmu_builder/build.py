@@ -29,6 +29,10 @@ WRAPPER = Path(__file__).with_name("fmi2_wrapper.c")
 #: Debian's mingw-w64 cross compiler for win64 (package gcc-mingw-w64-x86-64); MINGW_CC names another.
 WIN64_COMPILER = "x86_64-w64-mingw32-gcc"
 FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: How the generated C is optimized, in the FMUs and in the harnesses that time it. -fno-math-errno: no code
+#: of ours reads errno, so the compiler may treat libm's functions as pure and merge repeated calls (the SEA
+#: plant's substep calls exp 2 times instead of 5); the values are libm's, unchanged.
+OPTIMIZATION_FLAGS = ("-O2", "-fno-math-errno")
 
 
 def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
@@ -98,7 +102,7 @@ def _compile(sources: list[Path], library: Path, compiler: str | None = None, wi
     # folder; -s drops the C run time's debug sections.
     platform = (["-DSTATIC_LINKED", "-static-libgcc", "-s", "-Wl,--no-insert-timestamp",
                  "-Wl,--disable-auto-image-base"] if windows else ["-fPIC", "-fvisibility=hidden"])
-    command = [compiler, "-O2", *platform, "-shared", "-std=c99", "-Wall", "-Wno-unused-function",
+    command = [compiler, *OPTIMIZATION_FLAGS, *platform, "-shared", "-std=c99", "-Wall", "-Wno-unused-function",
                "-o", str(library), *map(str, sources), "-lm"]
     try:
         result = subprocess.run(command, capture_output=True, text=True, check=False)

@@ -34,8 +34,9 @@ from .codegen import (GENERATOR, RUNTIME_FILES, c_double, c_string, copy_runtime
                       model_config_header, model_guid, model_source_name, work_sizes)
 from .spec import FmuSpec, FmuVariable
 
-# No loop may become a memcpy/memset call: the core must need nothing of libc.
-STRICT_FLAGS = "-std=c99 -Wall -Wextra -Wpedantic -Werror -O2 -fno-tree-loop-distribute-patterns"
+# No loop may become a memcpy/memset call: the core must need nothing of libc. Nothing reads errno, so libm calls
+# may be treated as pure and merged (-fno-math-errno).
+STRICT_FLAGS = "-std=c99 -Wall -Wextra -Wpedantic -Werror -O2 -fno-math-errno -fno-tree-loop-distribute-patterns"
 CORTEX_M7_FLAGS = "-mcpu=cortex-m7 -mfpu=fpv5-d16 -mfloat-abi=hard -mthumb"
 
 

@@ -281,6 +281,8 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     end_to_end = [row for row in rows if row[:1] in (["with"], ["without"])]
     assert [row[0] for row in end_to_end] == ["with", "without"] and all(float(v) > 0 for row in end_to_end
                                                                        for v in row[1:])
+    floor = [row for row in rows if row[:3] == ["measured", "/", "floor"]]
+    assert len(floor) == 1 and float(floor[0][3]) > 1.0  # the substep costs more than the libm calls it needs
     sweeps = [row for row in rows if len(row) == 8 and row[0] in ("1", "2")]
     assert [row[0] for row in sweeps] == ["1", "2"] and all(float(v) > 0 for row in sweeps for v in row[1:])
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -167,3 +168,21 @@ def test_coupling_is_an_integer_switch(fmus):
     with pytest.raises(FMICallException):
         slave.set("coupling", 2)
     slave.close()
+
+
+@pytest.mark.skipif(shutil.which("objdump") is None, reason="objdump (binutils) is not installed")
+def test_the_substep_calls_libm_no_more_than_the_bench_says_and_the_model_needs(builds, tmp_path):
+    """The machine code of the FMU's substep, compiled with the FMUs' flags: the friction's tanh and the angles'
+    sines at least as often as the model needs them (fewer would mean a lost term), the lag's exp exactly twice
+    (5 without -fno-math-errno: the flag is in effect), and the bench's table reads the same counts."""
+    from orchestration.paper.plant_cost import MODEL_NEEDS, plant_cost_lines, substep_machine_code
+
+    sources = builds.native_build("SEAExoskeleton") / "sources"
+    calls, operations = substep_machine_code(sources, "SEAExoskeleton", tmp_path)
+    assert calls["tanh"] >= MODEL_NEEDS["tanh"] and calls["exp"] == MODEL_NEEDS["exp"]
+    # A sincos gives both; a lone sin or cos one of them: 12 angles need 12 of each.
+    assert calls["sincos"] + calls["sin"] >= 12 and calls["sincos"] + calls["cos"] >= 12
+    assert 1000 < operations < 10000, operations
+    table = plant_cost_lines(sources, "SEAExoskeleton", 1000.0, tmp_path)
+    rows = {line.split()[0]: line.split()[1:] for line in table[2:]}
+    assert int(rows["tanh"][0]) == calls["tanh"] and int(rows["arithmetic"][1]) == operations

@@ -45,6 +45,7 @@ from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import SAMPLE_TIME, FmuSpec, build_fmu
+from fmu_builder.build import OPTIMIZATION_FLAGS
 from fmu_builder.codegen import RUNTIME_FILES, model_guid, model_source_name
 from fmu_builder.errors import BuildError
 from fmu_builder.python_build import build_python_fmu, call_in_fresh_process
@@ -54,6 +55,7 @@ from plant_fmu.gait_reference import GaitParameters, evaluate
 from ..fmu_catalog import NATIVE_FMUS, PYTHON_FMUS
 from .closed_loop import simulate_siso
 from .exo_example import DURATION, simulate_exo
+from .plant_cost import plant_cost_lines
 from .examples import EXAMPLE2_NOMINAL, FUNNEL, PLANT, SINE_VARIANT_HZ, T, law_parameters, sine_reference
 
 COMMUNICATION_STEP = SAMPLE_TIME  #: s
@@ -98,7 +100,7 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
     runtime's outputs (the solve stages and output), then its update.
 
     Compiles ``step_bench.c`` (beside this module) against the sources left in ``build_dir`` by
-    :func:`fmu_builder.build.build_fmu` (-O2, as the FMU) and runs it for ``steps`` internal steps,
+    :func:`fmu_builder.build.build_fmu` (its OPTIMIZATION_FLAGS, as the FMU) and runs it for ``steps`` internal steps,
     with the start values of the parameters except ``parameters`` (slot in p -> value),
     and the start values of the inputs or, sample by sample and cyclically, the rows of
     ``inputs`` (one row of nu values per sample).
@@ -109,7 +111,7 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
     # Compiled once per build (a rebuild of the FMU clears its folder, and the harness with it).
     if not harness.exists():
         compiler = os.environ.get("CC", "cc")
-        command = [compiler, "-O2", "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
+        command = [compiler, *OPTIMIZATION_FLAGS, "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
                    f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
                    str(STEP_BENCH), "-lm"]
         result = subprocess.run(command, capture_output=True, text=True, check=False)
@@ -468,6 +470,14 @@ def sweep_lines(fmu_dir: Path, work: Path, samples: int) -> list[str]:
     return lines
 
 
+def sea_cost_lines(builds: BenchBuilds) -> list[str]:
+    """The SEA plant's substep against the libm calls its model needs (:mod:`.plant_cost`)."""
+    spec = NATIVE_FMUS["SEAExoskeleton"]()
+    build = build_dir_of(builds.native(spec))
+    median_ns, _, _ = time_generated_step(build, spec.model_name, 20000)
+    return plant_cost_lines(build / spec.model_name / "sources", spec.model_name, median_ns, build / "cost")
+
+
 def _fmu_c_us_per_step(builds: BenchBuilds, name: str) -> float:
     """The generated C of FMU ``name`` per communication step (us, median), as the FMU table times it."""
     spec = NATIVE_FMUS[name]()
@@ -537,6 +547,8 @@ def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
                   else exo_mpc_bench_lines(builds))
         lines.append("")
         lines += fmu_bench_lines(n_steps, builds, with_twins=not quick)
+        lines.append("")
+        lines += sea_cost_lines(builds)
         lines.append("")
         lines += cosim_bench_lines(builds, 1, with_twins=False) if quick else cosim_bench_lines(builds)
     return "\n".join(lines)
