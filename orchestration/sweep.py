@@ -410,7 +410,7 @@ def run_sweep(sweep: Sweep, scheduler: str = "local", workers: int | None = None
         if scheduler == "none":
             for index in todo:
                 record(run_sample(files, index, sweep.plan[index], sweep.stop_time, sweep.keep_results))
-        else:
+        elif todo:  # a complete table starts no cluster
             _run_on_dask(files, sweep, todo, record, scheduler, workers)
     rows = sorted(read_table(table), key=lambda row: row["sample"])
     _write_parquet(rows, sweep.output / "table.parquet")

@@ -170,11 +170,11 @@ def test_a_real_scheduler_that_loses_a_worker_mid_sweep_completes_every_sample_o
             process.wait()
 
 
-def test_the_shipped_studies_read_and_their_tables_count_as_stated(native_fmus):
+def test_the_shipped_studies_read_and_their_tables_count_as_stated(native_fmus, tmp_path):
     """The three shipped sweep files read (500 Latin-hypercube samples of 15 plant values within 20 %, a 12 x 11
     grid), and the robustness table's "every joint inside at every sample" is the share of rows whose three
     inside fractions are all 1."""
-    from orchestration.paper.studies import MAP, ROBUSTNESS, SWEEPS, map_table, robustness_table
+    from orchestration.paper.studies import MAP, ROBUSTNESS, SWEEPS, map_table, robustness_figure, robustness_table
 
     for _, name in ROBUSTNESS:
         sweep = read_sweep(SWEEPS / name, native_fmus)
@@ -197,6 +197,10 @@ def test_the_shipped_studies_read_and_their_tables_count_as_stated(native_fmus):
     grid = [{"controller.ppc_q": q, "controller.lambda": lam, "status": "ok", "y.inside_fraction": 1.0, "y.TV_u": 2.0}
             for q in (100.0, 200.0) for lam in (0.0, 1.0)]
     assert map_table(grid).count("100 / 2") == 4
+    for r, rms in zip(rows, (1.0, 2.0, 3.0, 4.0)):
+        r["hip.RMS_e"] = rms
+    figure = robustness_figure([("X", rows), ("Y", rows[:2])], tmp_path / "robustness.png")
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_kept_results_come_back_from_the_workers(native_fmus, tmp_path):

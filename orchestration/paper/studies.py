@@ -3,7 +3,7 @@
 * Example 3 robustness: the true plant's link masses and inertias, spring stiffnesses and motor-side
   friction each a factor in [0.8, 1.2] of its value (Latin hypercube, 500 samples), PID + FF against
   PID + FF + PPC: the share of samples in which every joint stays inside its funnel at every sample, and
-  per joint the distribution of the share inside and of the RMS error.
+  per joint the distribution of the share inside and of the RMS error (a table and histograms).
 * Example 2 map: the improved OSAC-PPC's q by lambda on a grid: the share inside the funnel and TV(u).
 
 Each sweep is resumable (:mod:`orchestration.sweep`): a rerun runs only the samples its table lacks.
@@ -52,6 +52,31 @@ def robustness_table(runs: list[tuple[str, list[dict]]], samples: int) -> str:
             "95 %] over the samples.\n\n" + "\n".join(lines) + "\n")
 
 
+def robustness_figure(runs: list[tuple[str, list[dict]]], path: Path) -> Path:
+    """``path`` (png): per joint, the distribution over the samples of the RMS error (deg) and of the share of
+    the run inside the funnel (%), one histogram per controller on the same bins; samples that did not run to
+    the end are left out (the table counts them)."""
+    from ..figures import plt, save_figure
+
+    fig, axes = plt.subplots(2, len(JOINTS), figsize=(4.0 * len(JOINTS), 5.6), squeeze=False)
+    for row_axes, (metric, scale, label) in zip(axes, (("RMS_e", 1.0, "RMS error (deg)"),
+                                                        ("inside_fraction", 100.0, "inside the funnel (%)"))):
+        for ax, joint in zip(row_axes, JOINTS):
+            samples = [(name, scale * np.array([r[f"{joint}.{metric}"] for r in rows if r["status"] == "ok"]))
+                       for name, rows in runs]
+            values = np.concatenate([v for _, v in samples])
+            bins = np.linspace(values.min(), values.max(), 31) if values.size else 10
+            for name, v in samples:
+                ax.hist(v, bins=bins, alpha=0.55, label=f"{name} ({v.size})")
+            ax.set_xlabel(f"{joint}: {label}", fontsize=8)
+            ax.tick_params(labelsize=7)
+    axes[0][0].set_ylabel("samples", fontsize=8)
+    axes[1][0].set_ylabel("samples", fontsize=8)
+    axes[0][0].legend(fontsize=7)
+    save_figure(fig, "Example 3: the true plant within 20 % of Table 1's values", path, dpi=90)
+    return path
+
+
 def map_table(rows: list[dict]) -> str:
     """Markdown: Example 2's q by lambda grid, each cell the share inside the funnel (%) and TV(u)."""
     qs = sorted({row["controller.ppc_q"] for row in rows})
@@ -74,12 +99,15 @@ def map_table(rows: list[dict]) -> str:
 
 def run_studies(fmu_dir: Path | None, out_dir: Path, workers: int | None = None,
                 scheduler: str = "local") -> dict[str, str]:
-    """Run (or complete) the shipped sweeps into ``out_dir`` and return their tables by block name."""
+    """Run (or complete) the shipped sweeps into ``out_dir`` and return their tables by block name; the
+    robustness histograms go to ``out_dir/example3_robustness.png`` (:func:`robustness_figure`), each sweep's
+    own figures into its folder."""
     runs = []
     for label, name in ROBUSTNESS:
         sweep = read_sweep(SWEEPS / name, fmu_dir, out_dir / Path(name).stem)
         runs.append((label, run_sweep(sweep, scheduler, workers)))
     samples = len(runs[0][1])
+    robustness_figure(runs, out_dir / "example3_robustness.png")
     grid = read_sweep(SWEEPS / MAP, fmu_dir, out_dir / Path(MAP).stem)
     tables = {"studies_example3.md": robustness_table(runs, samples),
               "studies_example2.md": map_table(run_sweep(grid, scheduler, workers))}
