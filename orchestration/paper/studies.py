@@ -73,7 +73,7 @@ def robustness_figure(runs: list[tuple[str, list[dict]]], path: Path) -> Path:
     axes[0][0].set_ylabel("samples", fontsize=8)
     axes[1][0].set_ylabel("samples", fontsize=8)
     axes[0][0].legend(fontsize=7)
-    save_figure(fig, "Example 3: the true plant within 20 % of Table 1's values", path, dpi=90)
+    save_figure(fig, "Example 3: the true plant, each varied value within 20 % of its own", path, dpi=90)
     return path
 
 
