@@ -297,6 +297,31 @@ MPC_HORIZONS = (5, 10, 20)
 MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 
+def qp_solver_lines(seconds: float = MPC_BENCH_SECONDS, random_count: int = 5000) -> list[str]:
+    """The MPC's QPs solved by qrqp (the FMUs' solver) and by DAQP, from Python, against quadprog: closed loops of
+    law 4 (the square wave of :func:`mpc_bench_lines`, N = 10 and 20, ``seconds`` long) and ``random_count``
+    random QPs of each shape (N = 10 and 40, M = 3) (:mod:`.qp_corpus`)."""
+    from . import qp_corpus
+
+    try:
+        import qpsolvers  # noqa: F401  (the reference solver, a test dependency)
+    except ImportError:
+        return ["QP solvers: not measured here (qpsolvers and quadprog, of the test dependencies, are not installed)"]
+    samples = round(seconds / T)
+    y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
+    qps = []
+    for horizon in (10, 20):
+        mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3, du_max=MPC_BENCH_DU_MAX)
+        qps += qp_corpus.closed_loop_qps(mpc, y_ref, u_max=MPC_BENCH_U_MAX)
+    closed = len(qps)
+    qps += qp_corpus.random_qps(random_count, 10, 3, seed=1) + qp_corpus.random_qps(random_count, 40, 3, seed=2)
+    quiet = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
+    solvers = {f"qrqp, max_iter {FMU_MPC.max_iter}": ("qrqp", {**quiet, "max_iter": FMU_MPC.max_iter}),
+               "daqp 0.5.1, primal_tol 1e-9": ("daqp", {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})}
+    return ([f"QP solvers on {len(qps)} QPs of the MPC (M = {FMU_MPC.moves}): {closed} of closed loops of law 4, "
+             f"{len(qps) - closed} random; against quadprog"] + qp_corpus.solver_table(qps, solvers))
+
+
 def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZONS,
                     seconds: float = MPC_BENCH_SECONDS) -> list[str]:
     """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over a
@@ -542,6 +567,8 @@ def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
         lines.append("")
         lines += (mpc_bench_lines(builds, QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
                   else mpc_bench_lines(builds))
+        lines.append("")
+        lines += qp_solver_lines(QUICK_MPC_SECONDS, 200) if quick else qp_solver_lines()
         lines.append("")
         lines += (exo_mpc_bench_lines(builds, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
                   else exo_mpc_bench_lines(builds))

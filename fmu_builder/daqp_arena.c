@@ -1,0 +1,44 @@
+/* A static arena for DAQP's allocations (see daqp_arena.h). One arena per thread where the compiler has
+ * thread-local storage, so that solves on two threads do not share it. */
+#include "daqp_arena.h"
+
+#if defined(__GNUC__) && !defined(PPC_DAQP_SINGLE_THREAD)
+#define PPC_THREAD_LOCAL __thread
+#else
+#define PPC_THREAD_LOCAL
+#endif
+
+#define PPC_ALIGN 16
+
+static PPC_THREAD_LOCAL union {
+    unsigned char bytes[PPC_DAQP_ARENA_BYTES];
+    double alignment; /* a double's alignment at least; blocks are rounded to PPC_ALIGN within */
+} arena;
+static PPC_THREAD_LOCAL size_t used, blocks, peak;
+static PPC_THREAD_LOCAL int overflowed;
+
+void *ppc_daqp_malloc(size_t bytes)
+{
+    size_t start = (used + (PPC_ALIGN - 1)) & ~(size_t)(PPC_ALIGN - 1);
+    if (start > PPC_DAQP_ARENA_BYTES || bytes > PPC_DAQP_ARENA_BYTES - start) {
+        overflowed = 1;
+        return NULL;
+    }
+    used = start + bytes;
+    ++blocks;
+    if (used > peak)
+        peak = used;
+    return arena.bytes + start;
+}
+
+void ppc_daqp_free(void *block)
+{
+    if (block == NULL || blocks == 0)
+        return;
+    if (--blocks == 0)
+        used = 0;
+}
+
+size_t ppc_daqp_arena_peak(void) { return peak; }
+size_t ppc_daqp_arena_blocks(void) { return blocks; }
+int ppc_daqp_arena_overflowed(void) { return overflowed; }
