@@ -138,7 +138,7 @@ class ExoMpcParameters:
     horizon, moves : int
         N (1..200) and M (1..N), samples; fixed when an FMU is built.
     max_iter : int
-        qrqp's iteration cap, >= 1; fixed when an FMU is built.
+        the QP solver's iteration cap, >= 1; fixed when an FMU is built.
     dtau_max, mpc_weight_error, mpc_weight_input, mpc_weight_increment : tuple of 3 float
         :data:`JOINT_TUNING`.
     models : tuple of 3 ArxModel
@@ -286,7 +286,7 @@ def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list
 @functools.lru_cache(maxsize=None)
 def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int, joint: int) -> ca.Function:
     """``solve(x, w, p, p_mpc) -> s_joint``: the QP of one joint (0 hip, 1 knee, 2 ankle) at this sample,
-    solved by qrqp (the expensive stage; :func:`exo_mpc_law_function` judges and applies the three).
+    solved by DAQP (the expensive stage; :func:`exo_mpc_law_function` judges and applies the three).
     One function per joint, so that one joint's failed solve does not void the others' solutions."""
     x, w, p, p_mpc = _symbols(moves)
     problems, _ = _joint_problems(horizon, moves, x, w, p, p_mpc)

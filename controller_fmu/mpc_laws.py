@@ -19,19 +19,21 @@ and the target ``r = y_d(k+1) - E*(k+1)`` held over the horizon (the law sees
 y_d up to k+1 only; without PPC, ``E* = 0``). With N = 1, no input weights and
 no active bound the minimiser is the one-step-ahead law of Eq. 24 (OSAC, or
 OSAC-PPC with the PPC part): test ``test_horizon_one_is_the_one_step_ahead_law``.
-The control horizon M (3 unless chosen) keeps the QP small whatever N: qrqp's
-time per sample grows fast with its number of decisions (generated C, step of
-Examples 1-2: a median of 1-5 us per sample at N = 10, M = 3, and 95-118 us at
-N = M = 10).
+The control horizon M (3 unless chosen) keeps the QP small whatever N: an active-set
+solver's time per sample grows fast with its number of decisions.
 
-Solver: CasADi's qrqp (an active-set QP solver whose generated C needs no
-external library), warm-started from the previous solution shifted by one
-sample, with a fixed iteration cap. The solution is accepted only if it is
-finite, meets the bounds and the KKT stationarity condition to a tolerance;
-otherwise the law falls back to the one-step-ahead increment law of Eq. 24
-(saturated to the same bounds) and the diagnostic ``qp_fallback`` is 1. The test
-is needed: qrqp (CasADi 3.8) reports some small box QPs solved at points that
-violate their bounds (a known class of qrqp failures, casadi issue 3141).
+Solver: DAQP 0.5.1 (a dual active-set QP solver for embedded MPC) through CasADi's
+``daqp`` interface, with a fixed iteration cap and a primal tolerance of 1e-9; its C
+is built into the FMUs and the exported library from the registry's sources
+(:mod:`fmu_builder.daqp`), allocating from a static arena. It was chosen by
+measurement (``ppc-cosim bench``, ``tests/test_qp_solver.py``): on 30 000 QPs of
+closed loops and random ones of the same shapes, DAQP met quadprog's objective to
+1e-8 and the bounds to 1e-9 on every one, where CasADi's qrqp missed 80 (some by
+the whole bound: a known class of qrqp failures, casadi issue 3141). The solution is
+still accepted only if it is finite, meets the bounds and the KKT stationarity
+condition to a tolerance; otherwise the law falls back to the one-step-ahead
+increment law of Eq. 24 (saturated to the same bounds) and the diagnostic
+``qp_fallback`` is 1.
 
 ===============  =============================================  =============
 symbol           meaning                                        unit
@@ -65,15 +67,18 @@ from .siso_laws import initial_state as siso_initial_state
 from .siso_laws import parameter_vector as siso_parameter_vector
 
 #: Tolerance of the acceptance test: stationarity residual relative to 1 + |g|, and bound violation
-#: relative to 1 + the bound (qrqp's own tolerances are 1e-8).
+#: relative to 1 + the bound (the solver's own are tighter: DAQP's primal tolerance is QP_PRIMAL_TOLERANCE).
 ACCEPT_TOLERANCE = 1e-6
 #: Bounds at or above this are taken as none when scaling the QP (an FMU stands for none with 1e30).
 NO_BOUND = 1e20
 #: The finite stand-in of "no bound" that the QP is given for an infinite u_max or du_max, from Python as
-#: from the FMU (whose start values must be finite): qrqp misjudges constraint rows with infinite bounds (on
-#: Example 2's step it returned bound-violating iterates at samples where the same QP with 1e30 solves).
+#: from the FMU (whose start values must be finite), so that Python and the FMU solve the same QP.
 NO_LIMIT = 1e30
-#: Control horizon M unless one is given: few decisions keep qrqp's active-set iterations cheap.
+#: The QP solver: CasADi's interface to DAQP (fmu_builder/daqp.py builds its C into the FMUs and the C export).
+QP_SOLVER = "daqp"
+#: DAQP's primal feasibility tolerance (its default is 1e-6): the scaled QP's bounds and rows within 1e-9.
+QP_PRIMAL_TOLERANCE = 1e-9
+#: Control horizon M unless one is given: few decisions keep the active-set iterations cheap.
 DEFAULT_MOVES = 3
 #: Diagnostics of the MPC law: those of the SISO laws, then the MPC's own.
 DIAGNOSTICS = tuple(SISO_DIAGNOSTICS) + ("qp_fallback", "qp_residual", "qp_violation")
@@ -100,7 +105,7 @@ class MpcParameters:
     ppc : bool
         True: MPC-PPC (the target moved by E*(k+1)); False: MPC alone.
     max_iter : int
-        qrqp's iteration cap, >= 1.
+        the QP solver's iteration cap, >= 1.
     """
 
     horizon: int = 10
@@ -217,7 +222,7 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     ... + z_j``) subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
     ``du0_lo <= z_1 <= du0_hi``; ``warm`` is the previous solution (shifted here).
 
-    ``qp_problem(*QP_INPUTS) -> (h, g, a, lba, uba, lbx, ubx, x0, d)``: qrqp's data in the
+    ``qp_problem(*QP_INPUTS) -> (h, g, a, lba, uba, lbx, ubx, x0, d)``: the solver's data in the
     scaled variables ``z / d``.
     """
     if not 1 <= moves <= horizon:
@@ -236,16 +241,14 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     lbx = ca.vertcat(ca.fmax(du0_lo, u_lo - u_prev), -du_max * ca.DM.ones(moves - 1))
     ubx = ca.vertcat(ca.fmin(du0_hi, u_hi - u_prev), du_max * ca.DM.ones(moves - 1))
     rows = ca.DM.ones(moves - 1)
-    # Scaled for qrqp, whose absolute tolerances misjudge badly scaled problems (it returned bound-
-    # violating points as solved on a 3-variable box QP): the variables to the bound on du (z = d y),
-    # the cost to unit largest Hessian entry.
+    # Scaled, so that the solver's absolute tolerances mean the same on every problem: the variables to the
+    # bound on du (z = d y), the cost to unit largest Hessian entry.
     # A bound of NO_BOUND or more (the FMU's stand-in for none) does not set the scale.
     half_range = (u_hi - u_lo) / 2
     d = ca.if_else(du_max < NO_BOUND, du_max, ca.if_else(half_range < NO_BOUND, half_range, 1.0))
     H_y = H * d**2
     c = ca.fmax(ca.mmax(ca.fabs(H_y)), 1e-300)
-    # The previous solution shifted by one sample, moved into this sample's bounds. (Its multipliers as
-    # qrqp's starting active set made more of qrqp's failures, not fewer.)
+    # The previous solution shifted by one sample, moved into this sample's bounds: the solver's starting point.
     x0 = ca.fmin(ca.fmax(ca.vertcat(warm[1:], warm[moves - 1]) if moves > 1 else warm, lbx), ubx)
     return ca.Function(f"mpc_qp_problem_N{horizon}_M{moves}", symbols,
                        [H_y / c, g * d / c, A * d, (u_lo - u_prev) * rows, (u_hi - u_prev) * rows, lbx / d, ubx / d,
@@ -254,22 +257,19 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
 
 @functools.lru_cache(maxsize=None)
 def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``qp_solve(*QP_INPUTS) -> s``: qrqp on :func:`qp_problem`, capped at ``max_iter`` iterations;
-    ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
+    """``qp_solve(*QP_INPUTS) -> s``: :data:`QP_SOLVER` on :func:`qp_problem`, capped at ``max_iter``
+    iterations; ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
 
-    A reported success is not trusted: :func:`qp_result_function` judges ``s`` itself. When qrqp
-    does not report success (iteration cap, no search direction), the generated C returns an
-    error code before writing ``s``, so the FMU wrappers and the C library leave NaN there and
-    the law falls back; from Python, qrqp's last iterate comes back and the acceptance test
-    judges it. (A failure that raised in Python instead would make CasADi print every input of
-    the QP to the process's standard output.) The two agree on every run of the tests and the
-    paper; they can differ at a sample where qrqp stops without success at an acceptable point.
+    A reported success is not trusted: :func:`qp_result_function` judges ``s`` itself. When the solver
+    does not report success (iteration cap, infeasible data), the generated C returns an error code before
+    writing ``s``, so the FMU wrappers and the C library leave NaN there and the law falls back; from
+    Python, the solver's last point comes back and the acceptance test judges it. (A failure that raised in
+    Python instead would make CasADi print every input of the QP to the process's standard output.)
     """
     symbols = _qp_symbols(horizon, moves)
     h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
-    qp = ca.conic("mpc_qp", "qrqp", {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
-                  {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
-                   "error_on_fail": False})
+    qp = ca.conic("mpc_qp", QP_SOLVER, {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
+                  {"error_on_fail": False, QP_SOLVER: {"iter_limit": max_iter, "primal_tol": QP_PRIMAL_TOLERANCE}})
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
                        [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
@@ -355,7 +355,7 @@ def _symbols(na: int, nb: int, moves: int) -> tuple[ca.MX, ca.MX, ca.MX]:
 
 @functools.lru_cache(maxsize=None)
 def mpc_solve_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``solve(x, w, p) -> s``: the QP of MPC(-PPC) at this sample, solved by qrqp (the expensive
+    """``solve(x, w, p) -> s``: the QP of MPC(-PPC) at this sample, solved by :data:`QP_SOLVER` (the expensive
     stage; :func:`mpc_law_function` then judges and applies ``s``). Arguments as there."""
     x, w, p = _symbols(na, nb, moves)
     inputs, _ = _qp_inputs(na, nb, horizon, x, w, p)

@@ -48,7 +48,7 @@ from .siso_laws import Law, SisoLawParameters, law_function, state_size
 
 ORDER = 4  #: largest ARX order the FMU takes
 MPC_PPC = 4  #: the ``law`` value of MPC-PPC
-#: The MPC the FMU is built with unless told otherwise: N = 10, M = 3, qrqp capped at 100 iterations.
+#: The MPC the FMU is built with unless told otherwise: N = 10, M = 3, DAQP capped at 100 iterations.
 FMU_MPC = MpcParameters(horizon=10, moves=3, max_iter=100)
 #: The start values: Example 1's OSAC-PPC as printed (q = 300) on the Example 1 plant.
 _DEFAULT, _DEFAULT_MODEL = SisoLawParameters(), EXAMPLE1_PLANT
@@ -327,7 +327,7 @@ a message naming the parameter.</p>
 minimises mpc_weight_error times the squared predicted distance to y_d(k+1) - E*(k+1), plus mpc_weight_input
 u^2 and mpc_weight_increment du^2, deciding the first mpc_moves increments (u held after them), subject to
 |u| &lt;= u_max and |du| &lt;= du_max (1e30: none). mpc_horizon and mpc_moves are fixed when the FMU is built.
-The QP is solved by CasADi's qrqp, once per sample. A solution that fails the acceptance test (finite, within
+The QP is solved by DAQP, once per sample. A solution that fails the acceptance test (finite, within
 the bounds, the KKT conditions to 1e-6) is replaced by the increment of law 1 saturated to the same bounds:
 qp_fallback is then 1 and a warning is logged.</p>
 <h2>Input delay: which FMU for which master</h2>

@@ -22,6 +22,7 @@ import fmpy
 from .codegen import (RUNTIME_FILES, copy_runtime, generate_model_functions, model_config_header, model_guid,
                       model_source_name)
 from .model_description import documentation_page, model_description
+from .daqp import add_daqp_sources
 from .errors import BuildError
 from .spec import FmuSpec
 
@@ -60,7 +61,8 @@ def build_fmu(spec: FmuSpec, out_dir: Path, build_dir: Path) -> Path:
     headers = Path(fmpy.__file__).parent / "c-code"
     for header in FMI2_HEADERS:
         shutil.copy(headers / header, sources / header)
-    source_files = source_file_names(spec.model_name)
+    source_files = source_file_names(spec.model_name) + add_daqp_sources(sources,
+                                                                         sources / model_source_name(spec.model_name))
     _compile([sources / name for name in source_files], binaries / f"{spec.model_name}.so")
     cross = win64_compiler()
     if cross is not None:

@@ -8,8 +8,9 @@ taken from the registry's source distribution of ``daqp`` at that version (``pip
 
 They are then rewritten mechanically, never by hand: each ``malloc`` / ``free`` becomes ``ppc_daqp_malloc`` /
 ``ppc_daqp_free`` (``daqp_arena.c``, a static arena: a solve takes nothing from the heap), and each file includes
-its headers from ``daqp/``. :func:`add_daqp_sources` puts the result, the arena and DAQP's licence beside a model's
-sources; a C99 compiler then builds them with the model and no options.
+its headers from ``daqp/``. :func:`localize` adapts the generated code that calls it, and :func:`add_daqp_sources`
+puts the result, the arena (sized for the model's largest QP) and DAQP's licence beside a model's sources; a C99
+compiler then builds them with the model and no options.
 """
 
 from __future__ import annotations
@@ -98,20 +99,57 @@ def prepared_sources() -> Path:
     return target
 
 
-def uses_daqp(generated_source: Path) -> bool:
-    """Whether a generated C file calls DAQP (after :func:`localize_include`, or before)."""
+#: CasADi's scratch for each DAQP call in generated code, and the counters its checkout takes a slot of it with:
+#: one per process, made per thread.
+STATIC_SCRATCH = "static struct casadi_daqp_data "
+THREAD_SCRATCH = "static PPC_THREAD_LOCAL struct casadi_daqp_data "
+STATIC_SLOTS = re.compile(r"^static int (casadi_f\d+_(?:mem_counter|unused_stack_counter|unused_stack)\b)", re.M)
+
+
+def localize(text: str) -> str:
+    """Generated C that calls DAQP, made to build without options and to share nothing between threads: its
+    include finds ``daqp/api.h`` beside it, after the arena's header, and CasADi's static scratch of each DAQP
+    call, with the counters that hand out its slots, is per thread (two instances stepped at once on two threads
+    otherwise take one slot: the second's QP fails). Other generated C is returned unchanged."""
+    if GENERATED_INCLUDE not in text:
+        return text
+    text = text.replace(GENERATED_INCLUDE, '#include "daqp_arena.h"\n' + LOCAL_INCLUDE)
+    return STATIC_SLOTS.sub(r"static PPC_THREAD_LOCAL int \1", text.replace(STATIC_SCRATCH, THREAD_SCRATCH))
+
+
+def qp_sizes(generated_text: str) -> list[tuple[int, int]]:
+    """(variables n, rows) of each DAQP call in generated C, read from the sparsity patterns its setup names."""
+    patterns = {name: [int(v) for v in values.replace("\n", " ").split(",")[:2]] for name, values in
+                re.findall(r"static const casadi_int (casadi_s\d+)\[\d+\] =\s*\{([^}]*)\}", generated_text)}
+    sizes = []
+    for a_name, h_name in re.findall(r"p_qp\.sp_a = (casadi_s\d+);\s*p_qp\.sp_h = (casadi_s\d+);", generated_text):
+        sizes.append((patterns[h_name][0], patterns[a_name][0]))
+    return sizes
+
+
+def arena_bytes(n: int, rows: int) -> int:
+    """Bytes that DAQP 0.5.1 allocates at most to solve a QP of ``n`` variables with bounds and ``rows`` rows
+    (m = n + rows constraints), read from its allocation calls (api.c): doubles 8 m + n (m - n) +
+    n (n + 1) / 2 + (n + 1) (n + 2) / 2 + 5 (n + 1) + 3 n and ints m + n + 1, bounded above here; 16 bytes of
+    alignment for each of its 30-odd blocks, and its settings."""
+    m = n + rows
+    return 8 * (8 * m + n * m + (n + 1) ** 2 + 8 * n + 5) + 4 * (m + n + 1) + 30 * 16 + 256
+
+
+def add_daqp_sources(folder: Path, generated_source: Path) -> list[str]:
+    """For generated C that calls DAQP (:func:`localize`-d): copy DAQP's rewritten sources, the arena sized for
+    its largest QP and DAQP's licence into ``folder``; returns the C files to compile (names relative to
+    ``folder``), none for generated C that does not call DAQP."""
     text = generated_source.read_text(encoding="utf-8")
-    return GENERATED_INCLUDE in text or LOCAL_INCLUDE in text
-
-
-def localize_include(text: str) -> str:
-    """CasADi's include of DAQP's API, made to find ``daqp/api.h`` beside the generated file."""
-    return text.replace(GENERATED_INCLUDE, LOCAL_INCLUDE)
-
-
-def add_daqp_sources(folder: Path) -> list[str]:
-    """Copy DAQP's rewritten sources, the arena and DAQP's licence into ``folder``; returns the C files to compile
-    (names relative to ``folder``)."""
+    if LOCAL_INCLUDE not in text:
+        return []
+    sizes = qp_sizes(text)
+    if not sizes:
+        raise BuildError(f"{generated_source.name}: calls DAQP, but no QP's size could be read from it")
+    n, rows = max(sizes, key=lambda size: arena_bytes(*size))
+    (folder / "daqp_arena_size.h").write_text(
+        "/* Written by the build (fmu_builder/daqp.py) for the largest QP of this model: "
+        f"{n} variables, {rows} rows. */\n#define PPC_DAQP_ARENA_BYTES {arena_bytes(n, rows)}\n", encoding="utf-8")
     prepared = prepared_sources()
     shutil.copytree(prepared / "daqp", folder / "daqp", dirs_exist_ok=True)
     names = []

@@ -1,12 +1,5 @@
-/* A static arena for DAQP's allocations (see daqp_arena.h). One arena per thread where the compiler has
- * thread-local storage, so that solves on two threads do not share it. */
+/* A static arena for DAQP's allocations (see daqp_arena.h), one per thread (PPC_THREAD_LOCAL). */
 #include "daqp_arena.h"
-
-#if defined(__GNUC__) && !defined(PPC_DAQP_SINGLE_THREAD)
-#define PPC_THREAD_LOCAL __thread
-#else
-#define PPC_THREAD_LOCAL
-#endif
 
 #define PPC_ALIGN 16
 

@@ -7,10 +7,16 @@
 
 #include <stddef.h>
 
-/* Bytes of the arena: enough for DAQP 0.5.1 with n <= 50 variables and m <= 100 constraints (its workspace
- * needs at most about 8 (n m + n^2 + 12 m + 10 n) bytes); a build for smaller QPs may define less. */
-#ifndef PPC_DAQP_ARENA_BYTES
-#define PPC_DAQP_ARENA_BYTES 98304
+/* PPC_DAQP_ARENA_BYTES: the bytes the largest QP of this model needs, written by the build
+ * (fmu_builder/daqp.py, arena_bytes) from the QPs' sizes in the generated code. */
+#include "daqp_arena_size.h"
+
+/* Storage that each thread has its own of, where the compiler has it: the arena, and the solver's scratch in
+ * the generated code (rewritten to use it), so that instances stepped on two threads share nothing. */
+#if defined(__GNUC__) && !defined(PPC_DAQP_SINGLE_THREAD)
+#define PPC_THREAD_LOCAL __thread
+#else
+#define PPC_THREAD_LOCAL
 #endif
 
 void *ppc_daqp_malloc(size_t bytes);

@@ -112,7 +112,7 @@ def test_native_fmu_equals_the_python_law_on_the_sea_leg(fmus, mode):
     expected = closed_loop_in_python(params, 400)
     got = closed_loop_through_fmu(fmus[0], params, 400)
     # 1e-12 of each signal's range: the same CasADi expressions in compiled C; tau reaches O(10) N.m.
-    # 1e-9 in mode 3: its QPs are solved by qrqp's generated C against CasADi's own qrqp.
+    # 1e-9 in mode 3: its QPs are solved by our C build of DAQP against CasADi's own DAQP.
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9 if mode == ExoMode.MPC_FF_PPC else 1e-12)
 
@@ -267,10 +267,10 @@ def test_documentation_lists_every_variable(fmus):
 
 @pytest.mark.plumbing
 def test_mode_3_falls_back_joint_by_joint_like_python(tmp_path, capsys):
-    """Built with qrqp capped at one iteration, mode 3 rejects some QPs: the native FMU falls back at the
+    """Built with the solver capped at two iterations, mode 3 rejects some QPs: the native FMU falls back at the
     same joints and samples as the Python law (one joint's failed QP leaves the others' alone), logs each
     fallback, keeps the torque bounds, and gives the same torques."""
-    capped = dataclasses.replace(default_mpc(), max_iter=1)
+    capped = dataclasses.replace(default_mpc(), max_iter=2)
     fmu = build_fmu(exo_fmu_spec(mpc=capped), tmp_path, tmp_path / "build")
     params = dataclasses.replace(TABLE2, mode=ExoMode.MPC_FF_PPC)
     controller = ExoMpcController(params, capped)
@@ -298,7 +298,7 @@ def test_mode_3_falls_back_joint_by_joint_like_python(tmp_path, capsys):
     assert fallbacks.sum() > 0 and (fallbacks < len(expected)).any()  # some fall back, not all
     assert_allclose(got[:, 3:], expected[:, 3:], rtol=0, atol=0)  # the same joints at the same samples
     assert log.count("the QP solution of mode 3 was rejected") == int(fallbacks.sum())
-    # 1e-9 of the torque's range: qrqp's generated C against CasADi's own, as in the closed-loop test.
+    # 1e-9 of the torque's range: our C build of DAQP against CasADi's own, as in the closed-loop test.
     scale = max(1.0, np.abs(expected[:, :3]).max())
     assert_allclose(got[:, :3] / scale, expected[:, :3] / scale, rtol=0, atol=1e-9)
     assert np.all(np.abs(got[:, :3]) <= np.array(params.tau_max) * (1 + 1e-12))

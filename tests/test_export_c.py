@@ -156,19 +156,37 @@ def library(libraries):
     return libraries["PPCSisoController"]
 
 
-def _foreign_symbols(obj, model, nm="nm"):
-    undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
+def _foreign_symbols(objects, nm="nm"):
+    """The symbols the objects take from outside themselves and libm: what the core would need of a C library."""
+    def names(*options):
+        found = set()
+        for obj in objects:
+            found |= {line.split()[-1] for line in subprocess.run([nm, *options, str(obj)], capture_output=True,
+                                                                   text=True, check=True).stdout.splitlines()
+                      if line.strip()}
+        return found
     # __aeabi_* are the ARM compiler's own run-time helpers (libgcc), e.g. __aeabi_d2lz for the double to
     # 64-bit integer conversions of the QP solver's index arithmetic: part of the compiler, not a library.
-    return {s for s in undefined if s != "U" and not s.startswith(f"{model}_") and not s.startswith("__aeabi_")} \
-        - LIBM
+    # _GLOBAL_OFFSET_TABLE_ is the linker's own (position-independent code refers to it).
+    return {s for s in names("-u") - names("--defined-only") if not s.startswith("__aeabi_")} - LIBM \
+        - {"_GLOBAL_OFFSET_TABLE_"}
+
+
+def _core_objects(folder, model, suffix):
+    """The core's objects (the model, the runtime, the API and the QP solver's, if it has one) built with suffix
+    ``.o``, ``.m7.o`` or ``.w64.o``."""
+    named = [folder / f"{stem}{suffix}" for stem in (f"{model}_functions", "model_runtime", LIBRARIES[model][1])]
+    solver = [obj for obj in sorted(folder.glob(f"daqp_*{suffix}")) if obj.name.count(".") == suffix.count(".")]
+    return named + solver
 
 
 @pytest.mark.parametrize("model", list(LIBRARIES))
 def test_the_core_uses_nothing_but_libm(libraries, model):
-    """(The fixture already built it with -Werror: any warning would have failed.)"""
-    for obj in (f"{model}_functions.o", "model_runtime.o", f"{LIBRARIES[model][1]}.o"):
-        assert not _foreign_symbols(libraries[model] / obj, model), obj
+    """(The fixture already built it with -Werror: any warning would have failed.) The QP solver's objects are
+    part of the core: they too may take nothing but libm."""
+    objects = _core_objects(libraries[model], model, ".o")
+    assert len(objects) == 3 + 8  # the QP solver's seven files and its arena
+    assert not _foreign_symbols(objects)
 
 
 @pytest.mark.parametrize("model", list(LIBRARIES))
@@ -219,7 +237,7 @@ def test_exported_library_equals_python_along_a_closed_loop(library, case):
     got = np.loadtxt(output.splitlines())
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     # 1e-12 of each signal's range: the same expressions compiled. 1e-9 for law 4: its QP is solved by
-    # qrqp's generated C against CasADi's own qrqp.
+    # our C build of DAQP against CasADi's own DAQP.
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-12 if mpc is None else 1e-9)
 
 
@@ -289,10 +307,11 @@ def test_core_cross_compiles_for_cortex_m7(libraries, model):
     folder = libraries[model]
     result = subprocess.run(["make", "-C", str(folder), "cortex-m7"], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
-    for obj in (f"{model}_functions.m7.o", "model_runtime.m7.o", f"{LIBRARIES[model][1]}.m7.o"):
-        header = (folder / obj).read_bytes()[:20]
-        assert header[:4] == b"\x7fELF" and header[18] == 40  # e_machine 40: ARM
-        assert not _foreign_symbols(folder / obj, model, "arm-none-eabi-nm"), obj
+    objects = _core_objects(folder, model, ".m7.o")
+    for obj in objects:
+        header = obj.read_bytes()[:20]
+        assert header[:4] == b"\x7fELF" and header[18] == 40, obj  # e_machine 40: ARM
+    assert not _foreign_symbols(objects, "arm-none-eabi-nm")
 
 
 @pytest.mark.parametrize("mode, delay", [(mode, 0) for mode in ExoMode] + [(ExoMode.PID_FF_PPC, 1)],
@@ -321,7 +340,7 @@ def test_exported_exo_library_equals_python_on_the_sea_leg(libraries, mode, dela
     got, expected = np.loadtxt(output.splitlines()), np.array(expected)
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     # 1e-12 of each signal's range: the same expressions compiled; inputs passed as 17-digit decimals.
-    # 1e-9 in mode 3: its QPs are solved by qrqp's generated C against CasADi's own qrqp.
+    # 1e-9 in mode 3: its QPs are solved by our C build of DAQP against CasADi's own DAQP.
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9 if mode == ExoMode.MPC_FF_PPC else 1e-12)
 
 

@@ -52,7 +52,7 @@ def test_bounds_on_u_and_its_increment_hold_at_every_sample():
     mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02)
     us, diags = closed_loop(params, mpc, nominal=EXAMPLE2_NOMINAL)
     du = np.diff(np.concatenate([[0.0], us]))
-    # 1e-9 of the bound: qrqp meets active bounds to its tolerance (1e-8 absolute here on O(0.3)).
+    # 1e-9 of the bound: DAQP meets active bounds to its primal tolerance (1e-9 on the scaled problem).
     assert np.abs(us).max() <= 0.3 * (1 + 1e-9)
     assert np.abs(du).max() <= 0.02 * (1 + 1e-9)
     assert not diags["qp_fallback"].any()
@@ -60,7 +60,7 @@ def test_bounds_on_u_and_its_increment_hold_at_every_sample():
 
 
 def test_a_failing_qp_falls_back_to_the_increment_law_and_says_so():
-    """One qrqp iteration cannot solve a 10-step problem with active bounds: the fallback acts."""
+    """One solver iteration cannot solve a 10-step problem with active bounds: the fallback acts."""
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=0.3)
     mpc = MpcParameters(horizon=10, weight_increment=1e-3, du_max=0.02, max_iter=1)
     us, diags = closed_loop(params, mpc, steps=60)

@@ -201,7 +201,7 @@ def test_mpc_first_move_matches_numpy_reference_along_a_closed_loop(case):
     else:
         assert n_active == 0
     scale = np.abs(expected).max()
-    # 1e-8 of u's range: qrqp solves the KKT system of the same active set (its tolerances 1e-8 on the
+    # 1e-8 of u's range: DAQP solves the KKT system of the same active set (its tolerances 1e-9 or less on the
     # scaled problem); a wrong weight, prediction or target moves u by percents.
     k_bad = np.flatnonzero(np.abs(u - expected) > 1e-8 * scale)
     assert_allclose(u / scale, expected / scale, rtol=0, atol=1e-8,
@@ -222,7 +222,7 @@ def test_ppc_moves_the_target_by_the_desired_next_error():
     _, without, *_ = run_against_reference(params, dataclasses.replace(mpc, ppc=False), EXAMPLE2_NOMINAL, PLANT,
                                            steps, y_ref)
     scale = np.abs(with_e_star).max()
-    # As above: same active set, qrqp's 1e-8.
+    # As above: the same active set, to 1e-8.
     assert_allclose(u / scale, with_e_star / scale, rtol=0, atol=1e-8,
                     err_msg="MPC-PPC's u(k) is not the reference with target y_d(k+1) - E*(k+1)")
     # E*(1) is O(1) here: the first moves with and without it differ by far more than that tolerance.
@@ -232,10 +232,10 @@ def test_ppc_moves_the_target_by_the_desired_next_error():
 @pytest.mark.parametrize("nominal, u_max, max_iter, reaches_u_max, min_accepted", [
     # One iteration: every QP rejected; u ramps at |du| = du_max up to u_max = 0.3 and stays there.
     (PLANT, 0.3, 1, True, 0),
-    # Three iterations on Example 2's model: most QPs rejected, some accepted.
-    (EXAMPLE2_NOMINAL, 1.0, 3, False, 3)], ids=["every_sample", "mixed"])
+    # Five iterations on Example 2's model: most QPs rejected (46 of 60), some accepted.
+    (EXAMPLE2_NOMINAL, 1.0, 5, False, 3)], ids=["every_sample", "mixed"])
 def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_iter, reaches_u_max, min_accepted):
-    """With qrqp capped at a few iterations the QP is rejected at many samples; at each, u(k) equals
+    """With the solver capped at a few iterations the QP is rejected at many samples; at each, u(k) equals
     Eq. 24's OSAC-PPC control (positional form, numpy), its increment clipped to |du| <= du_max and then
     u to |u| <= u_max. Where the QP is accepted, u(k) is the reference QP's first move."""
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=u_max)
@@ -255,7 +255,7 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
     if reaches_u_max:
         assert np.isclose(np.abs(eq24[fallback]), u_max).sum() >= 5, "the u bound must act on fallback samples"
     assert accepted.sum() >= min_accepted
-    # Accepted samples: qrqp's point passed the KKT test at 1e-6 (ACCEPT_TOLERANCE) within few iterations,
+    # Accepted samples: the solver's point passed the KKT test at 1e-6 (ACCEPT_TOLERANCE) within few iterations,
     # so only that tolerance holds, in the unit of u (1 + u_max, the acceptance test's scale).
     assert_allclose(u[accepted], expected[accepted], rtol=0, atol=1e-6 * (1 + u_max),
                     err_msg="an accepted QP solution is not the reference's first move")
@@ -413,17 +413,17 @@ def test_exo_mode3_torque_is_the_per_joint_mpc_reference(exo_mpc_small):
     assert not fallback.any(), f"a joint's QP was rejected at samples {np.flatnonzero(fallback.any(axis=1))}"
     assert actives.sum() >= 5, "the bounds must act at some samples, else they are not checked"
     scale = np.abs(mpc_ref).max()
-    # 1e-8 of the torque's range: the same active set solved by qrqp (its tolerances 1e-8 on the scaled
+    # 1e-8 of the torque's range: the same active set solved by DAQP (its tolerances 1e-9 or less on the scaled
     # problem) and by the reference's KKT system.
     assert_allclose(taus / scale, mpc_ref / scale, rtol=0, atol=1e-8,
                     err_msg="mode 3's torque is not the per-joint MPC reference (joint prediction, QP or bounds)")
 
 
 def test_exo_mode3_fallback_is_mode2_clipped(exo_mpc_small):
-    """With qrqp capped at one iteration some joints' QPs are rejected: there the torque equals mode 2's
-    (PID + feed-forward + PPC, continuing from the applied torque), clipped to |tau| <= tau_max and to
-    the rate bound around tau(k-1); elsewhere it is the MPC reference's."""
-    capped = dataclasses.replace(exo_mpc_small, max_iter=1)
+    """With the solver capped at two iterations some joints' QPs are rejected (180 of 450): there the torque
+    equals mode 2's (PID + feed-forward + PPC, continuing from the applied torque), clipped to |tau| <= tau_max
+    and to the rate bound around tau(k-1); elsewhere it is the MPC reference's."""
+    capped = dataclasses.replace(exo_mpc_small, max_iter=2)
     taus, mpc_ref, mode2, fallback, _ = exo_mode3_against_reference(capped, 150)
     assert fallback.sum() >= 10, "the fallback must act at several samples, else this test shows nothing"
     held = np.vstack([np.zeros((1, 3)), taus[:-1]])
@@ -432,6 +432,6 @@ def test_exo_mode3_fallback_is_mode2_clipped(exo_mpc_small):
                     err_msg="mode 3's fallback torque is not mode 2's torque clipped to the bounds")
     assert np.sum(np.abs(mode2[fallback] - held[fallback]) > 1e-3) >= 5, "mode 2 must differ from tau(k-1)"
     assert (~fallback).sum() >= 10, "and accepted at several, so that both branches are seen"
-    # Accepted after one iteration: the acceptance test's 1e-6, relative to 1 + the rate bound (N.m).
+    # Accepted after two iterations: the acceptance test's 1e-6, relative to 1 + the rate bound (N.m).
     assert_allclose(taus[~fallback], mpc_ref[~fallback], rtol=0, atol=1e-6 * (1 + 0.2),
                     err_msg="an accepted QP solution of mode 3 is not the reference's")

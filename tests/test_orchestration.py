@@ -59,8 +59,8 @@ def test_gauss_seidel_equals_the_monolithic_simulation(fmus, mode, short, second
     n = len(monolithic.t)
     assert len(records) == n + 1  # the co-simulation also records t_N
     # 1e-12 rad: the same expressions in C and in CasADi's virtual machine, over 2000-2500 steps.
-    # 1e-10 rad in mode 3: qrqp's active-set solves round differently in compiled C and in the virtual
-    # machine, and the loop carries it (measured 6e-12 rad over 10 s, no QP rejected in either).
+    # 1e-10 rad in mode 3: the QP solver's C and CasADi's own may round differently (another compiler), and
+    # the loop carries it (no QP rejected in either).
     angles = 1e-10 if mode == ExoMode.MPC_FF_PPC else 1e-12
     assert_allclose(columns(records, "plant.q")[:n], monolithic["q"], rtol=0, atol=angles)
     assert_allclose(columns(records, "controller.e")[:n], monolithic["e"], rtol=0, atol=angles)
@@ -299,7 +299,7 @@ def test_shipped_siso_scenarios_equal_the_python_runs(fmus, name):
     u, tau_e = (np.r_[np.zeros(delay), python[name][:len(python.t) - delay]] for name in ("u", "tau_e"))
     scale = max(1.0, np.abs(python["u"]).max())
     # 1e-12 of the control's range: the same expressions compiled (in fact equal to the last bit); 1e-9 for law 4:
-    # qrqp's generated C against CasADi's own qrqp.
+    # our C build of DAQP against CasADi's own DAQP.
     tolerance = 1e-12 if mpc is None else 1e-9
     assert_allclose(records["controller.u"] / scale, u / scale, rtol=0, atol=tolerance)
     assert_allclose(records["plant.y"], python["y"], rtol=0, atol=tolerance * scale)

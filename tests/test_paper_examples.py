@@ -236,7 +236,7 @@ def test_paper_command_writes_figures_and_tables(tmp_path, native_fmus):
     assert (tmp_path / "example3_pid_ff_ppc" / "results.csv").exists()
     mpc = (tmp_path / "mpc.md").read_text()
     assert mpc.count("| MPC-PPC N=") == 4 and mpc.count("\n| ") == 1 + 8  # header and 2 x 4 runs
-    # The N = 10 runs through the FMU's law 4: qrqp's generated C against CasADi's own, 1e-9 of |u| ~ 1.
+    # The N = 10 runs through the FMU's law 4: our C build of DAQP against CasADi's own, 1e-9 of |u| ~ 1.
     agreements = [line.split("|")[-2].strip() for line in mpc.splitlines() if "| MPC-PPC N=10 |" in line]
     assert len(agreements) == 2 and all(float(a) <= 1e-9 for a in agreements)
     # The docs' tables are this version's: each block filled from this run has the committed page's rows

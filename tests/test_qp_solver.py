@@ -107,9 +107,9 @@ def _c_solver(folder: Path, n: int, m: int):
     generator = ca.CodeGenerator(generated.name, {"with_header": False})
     generator.add(function)
     generator.generate(str(folder) + "/")
-    generated.write_text(daqp.localize_include(generated.read_text()))
-    assert daqp.uses_daqp(generated)
-    sources = daqp.add_daqp_sources(folder)
+    generated.write_text(daqp.localize(generated.read_text()))
+    assert daqp.qp_sizes(generated.read_text()) == [(n, m)]
+    sources = daqp.add_daqp_sources(folder, generated)
     library = folder / "libqp_daqp.so"
     subprocess.run(["cc", "-O2", "-fno-math-errno", "-fPIC", "-shared", "-std=c99", "-o", str(library),
                     str(generated), *[str(folder / name) for name in sources], "-lm"], check=True, cwd=folder)
@@ -134,11 +134,12 @@ def test_our_c_build_of_daqp_is_casadis_solver_bit_for_bit(corpus, tmp_path):
         c, py = np.array(in_c(*args)).ravel(), np.array(in_python(*args)).ravel()
         assert c.tobytes() == py.tobytes(), f"QP {k}: C {c} against CasADi's {py}"
         assert library.ppc_daqp_arena_blocks() == 0
-    assert not library.ppc_daqp_arena_overflowed() and 0 < library.ppc_daqp_arena_peak() < 4096
+    assert not library.ppc_daqp_arena_overflowed() and 0 < library.ppc_daqp_arena_peak() <= daqp.arena_bytes(3, 2)
 
 
 def test_the_arena_holds_the_largest_siso_qp(tmp_path):
-    """M = 50 (the SISO MPC's largest control horizon): 50 variables and 49 rows fit the default arena."""
+    """M = 50 (the SISO MPC's largest control horizon): 50 variables and 49 rows, in an arena sized by the build's
+    bound, solved as quadprog solves them."""
     pytest.importorskip("qpsolvers")
     pytest.importorskip("quadprog")
     try:
@@ -155,4 +156,5 @@ def test_the_arena_holds_the_largest_siso_qp(tmp_path):
         gap, violation = qp_corpus.judge(qp, x, qp_corpus.reference_solutions([qp])[0])
         assert gap <= OBJECTIVE_TOLERANCE and violation <= VIOLATION_TOLERANCE
     assert not library.ppc_daqp_arena_overflowed() and library.ppc_daqp_arena_blocks() == 0
-    assert library.ppc_daqp_arena_peak() > 40000  # a QP this size needs tens of kB: the arena was used
+    # A QP this size needs tens of kB, within the bound the build sizes the arena by.
+    assert 40000 < library.ppc_daqp_arena_peak() <= daqp.arena_bytes(50, 49)

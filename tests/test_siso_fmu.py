@@ -114,8 +114,8 @@ def test_native_fmu_law_4_equals_the_python_mpc_in_closed_loop(fmus):
     law, params, nominal, plant_model, y_ref = MPC_CASE
     expected = closed_loop_in_python(params, nominal, plant_model, y_ref, MPC)
     got = closed_loop_through_fmu(fmus[0], law, params, nominal, plant_model, y_ref, MPC)
-    # 1e-9 of each signal's range: the same QP solved by qrqp compiled from CasADi's generated C and by
-    # CasADi's own qrqp (equal to the last bit here; a compiler that contracts a*b+c into one rounding
+    # 1e-9 of each signal's range: the same QP solved by our C build of DAQP and by
+    # CasADi's own DAQP (equal to the last bit here; a compiler that contracts a*b+c into one rounding
     # would change the last bits, which the closed loop carries on).
     scale = np.maximum(1.0, np.abs(expected).max(axis=0))
     assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-9)
@@ -140,7 +140,7 @@ def test_law_4_without_bounds_takes_the_fmu_stand_in_for_none(fmus):
 
 
 def test_law_4_falls_back_and_logs_when_the_qp_is_rejected(tmp_path, capsys):
-    """Built with qrqp capped at one iteration, the QP is rejected at some samples: qp_fallback is 1
+    """Built with the solver capped at one iteration, the QP is rejected at some samples: qp_fallback is 1
     there, each is logged, the bounds hold, and the FMU still equals the Python law."""
     capped = MpcParameters(horizon=FMU_MPC.horizon, moves=FMU_MPC.moves, max_iter=1)
     fmu = build_fmu(siso_fmu_spec(capped), tmp_path, tmp_path / "build")
@@ -295,3 +295,39 @@ def test_more_invalid_parameters(fmus, parameters, name, capsys):
     slave.close()
     log = capsys.readouterr().out
     assert f": {name}: " in log or f"parameter {name} = " in log, log
+
+
+def test_law_4_instances_stepped_at_once_on_two_threads_equal_one_alone(fmus):
+    """The QP solver's scratch (CasADi's slots and DAQP's arena) is per thread: two instances stepping law 4 at
+    the same time, each on its own thread, give the bits of one instance stepping alone. (With one scratch per
+    process the second thread's QP found no free slot and failed: a fallback at t = 0.)"""
+    import threading
+
+    native, _ = fmus
+
+    def run(results, tag):
+        slave = Slave(native, tag, {"law": MPC_PPC, "u_max": 0.3, "du_max": 0.02}).start()
+        y, rows = 0.0, []
+        try:
+            for k in range(3000):
+                reference = 1.0 if (k // 500) % 2 == 0 else -1.0
+                for name, value in (("y", y), ("y_ref", reference), ("y_ref_next", reference)):
+                    slave.set(name, value)
+                slave.slave.doStep(k * 5e-4, 5e-4)
+                rows.append([slave.get("u"), slave.get("qp_fallback")])
+                y = 0.8 * y + 0.3 * rows[-1][0]  # a stable first-order plant, in the test
+        finally:
+            slave.close()
+        results[tag] = np.array(rows)
+
+    alone = {}
+    run(alone, "alone")
+    together = {}
+    threads = [threading.Thread(target=run, args=(together, tag)) for tag in ("first", "second")]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not alone["alone"][:, 1].any() and np.abs(alone["alone"][:, 0]).max() > 0.1  # law 4 at work
+    for tag in ("first", "second"):
+        assert together[tag].tobytes() == alone["alone"].tobytes(), tag

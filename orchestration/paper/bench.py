@@ -113,7 +113,7 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
         compiler = os.environ.get("CC", "cc")
         command = [compiler, *OPTIMIZATION_FLAGS, "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
                    f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
-                   str(STEP_BENCH), "-lm"]
+                   *map(str, sorted(sources.glob("daqp_*.c"))), str(STEP_BENCH), "-lm"]  # with the QP solver's C
         result = subprocess.run(command, capture_output=True, text=True, check=False)
         if result.returncode != 0:
             raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
