@@ -90,7 +90,7 @@ def export_c_library(spec: FmuSpec, prefix: str, out_dir: Path) -> list[Path]:
     (out_dir / "Makefile").write_text(_makefile(prefix, model_source, solver_sources), encoding="utf-8")
     solver_files = [out_dir / name for name in solver_sources]
     if solver_sources:
-        solver_files += [out_dir / "daqp_arena.h", out_dir / "daqp_arena_size.h", out_dir / "DAQP_LICENSE",
+        solver_files += [out_dir / "daqp_support.h", out_dir / "daqp_arena_size.h", out_dir / "DAQP_LICENSE",
                          *sorted((out_dir / "daqp").glob("*.h"))]
     return [out_dir / name for name in (model_source, "model_config.h", *(f.name for f in RUNTIME_FILES),
                                         f"{prefix}.h", f"{prefix}.c", "example_loop.c", "Makefile")] + solver_files

@@ -7,7 +7,7 @@ taken from the registry's source distribution of ``daqp`` at that version (``pip
 :data:`SDIST_SHA256`, and cached.
 
 They are then rewritten mechanically, never by hand: each ``malloc`` / ``free`` becomes ``ppc_daqp_malloc`` /
-``ppc_daqp_free`` (``daqp_arena.c``, a static arena: a solve takes nothing from the heap), and each file includes
+``ppc_daqp_free`` (``daqp_support.c``, a static arena: a solve takes nothing from the heap), and each file includes
 its headers from ``daqp/``. :func:`localize` adapts the generated code that calls it, and :func:`add_daqp_sources`
 puts the result, the arena (sized for the model's largest QP) and DAQP's licence beside a model's sources; a C99
 compiler then builds them with the model and no options.
@@ -30,7 +30,7 @@ from .errors import BuildError
 VERSION = "0.5.1"
 #: sha256 of ``daqp-0.5.1.tar.gz``, the registry's source distribution.
 SDIST_SHA256 = "2e81a0bfa2f6e36e53c6fcc55d962c5b7f61d93a97909f6350c1fe26ce37af58"
-ARENA_FILES = tuple(Path(__file__).with_name(name) for name in ("daqp_arena.c", "daqp_arena.h"))
+SUPPORT_FILES = tuple(Path(__file__).with_name(name) for name in ("daqp_support.c", "daqp_support.h"))
 #: The include line CasADi's generated code has, and the one that finds the headers beside it without options.
 GENERATED_INCLUDE = "#include <daqp/api.h>"
 LOCAL_INCLUDE = '#include "daqp/api.h"'
@@ -68,13 +68,20 @@ def rewrite(text: str) -> str:
     if re.search(r"\b(calloc|realloc)\s*\(", text):
         raise BuildError("DAQP's sources call calloc or realloc, which the arena does not serve")
     text = re.sub(r'#include "(\w+\.h)"', r'#include "daqp/\1"', text)
-    return '#include "daqp_arena.h"\n' + text
+    return '#include "daqp_support.h"\n' + text
+
+
+def _stamp() -> str:
+    """What a prepared folder was made from: the release, and this module (its rewrite)."""
+    return f"daqp {VERSION} {SDIST_SHA256} rewritten by {hashlib.sha256(Path(__file__).read_bytes()).hexdigest()}\n"
 
 
 def prepared_sources() -> Path:
-    """The folder of rewritten sources (``daqp/*.h``, ``daqp_*.c``, ``DAQP_LICENSE``), made on first use."""
+    """The folder of rewritten sources (``daqp/*.h``, ``daqp_*.c``, ``DAQP_LICENSE``), made on first use and
+    again whenever this module's rewrite changes."""
     target = cache_dir()
-    if (target / "complete").is_file():
+    stamp = target / "complete"
+    if stamp.is_file() and stamp.read_text(encoding="utf-8") == _stamp():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
@@ -92,7 +99,7 @@ def prepared_sources() -> Path:
         for source in sorted((root / "csrc" / "src").glob("*.c")):
             (made / f"daqp_{source.name}").write_text(rewrite(source.read_text(encoding="utf-8")), encoding="utf-8")
         shutil.copy(root / "LICENSE", made / "DAQP_LICENSE")
-        (made / "complete").write_text(f"daqp {VERSION} {SDIST_SHA256}\n", encoding="utf-8")
+        (made / "complete").write_text(_stamp(), encoding="utf-8")
         if target.exists():  # a partial folder of an interrupted run
             shutil.rmtree(target)
         os.replace(made, target)
@@ -103,6 +110,8 @@ def prepared_sources() -> Path:
 #: one per process, made per thread.
 STATIC_SCRATCH = "static struct casadi_daqp_data "
 THREAD_SCRATCH = "static PPC_THREAD_LOCAL struct casadi_daqp_data "
+#: CasADi's call of DAQP's solve, after which the iterations it took are counted (daqp_support.c).
+SOLVE_CALL = "daqp_solve(&d->res,&d->work);"
 STATIC_SLOTS = re.compile(r"^static int (casadi_f\d+_(?:mem_counter|unused_stack_counter|unused_stack)\b)", re.M)
 
 
@@ -110,10 +119,14 @@ def localize(text: str) -> str:
     """Generated C that calls DAQP, made to build without options and to share nothing between threads: its
     include finds ``daqp/api.h`` beside it, after the arena's header, and CasADi's static scratch of each DAQP
     call, with the counters that hand out its slots, is per thread (two instances stepped at once on two threads
-    otherwise take one slot: the second's QP fails). Other generated C is returned unchanged."""
+    otherwise take one slot: the second's QP fails); each solve reports its iterations. Other generated C is
+    returned unchanged."""
     if GENERATED_INCLUDE not in text:
         return text
-    text = text.replace(GENERATED_INCLUDE, '#include "daqp_arena.h"\n' + LOCAL_INCLUDE)
+    if SOLVE_CALL not in text:
+        raise BuildError(f"generated C calls DAQP, but not as {SOLVE_CALL!r}: its iterations could not be counted")
+    text = text.replace(GENERATED_INCLUDE, '#include "daqp_support.h"\n' + LOCAL_INCLUDE)
+    text = text.replace(SOLVE_CALL, SOLVE_CALL + "\n  ppc_daqp_count_iterations(d->res.iter);")
     return STATIC_SLOTS.sub(r"static PPC_THREAD_LOCAL int \1", text.replace(STATIC_SCRATCH, THREAD_SCRATCH))
 
 
@@ -157,6 +170,6 @@ def add_daqp_sources(folder: Path, generated_source: Path) -> list[str]:
         shutil.copy(source, folder / source.name)
         names.append(source.name)
     shutil.copy(prepared / "DAQP_LICENSE", folder / "DAQP_LICENSE")
-    for arena in ARENA_FILES:
-        shutil.copy(arena, folder / arena.name)
-    return names + [ARENA_FILES[0].name]
+    for support in SUPPORT_FILES:
+        shutil.copy(support, folder / support.name)
+    return names + [SUPPORT_FILES[0].name]

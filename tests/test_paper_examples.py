@@ -268,10 +268,12 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     samples = int(re.search(r"\((\d+) samples\)", out)[1])
     assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= samples
                for row in mpc_rows)
+    # The most iterations of one QP, counted in the generated C: at least one per solve, within the cap.
+    assert all(1 <= int(row[5]) <= 100 for row in mpc_rows)
     start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
     exo_rows = rows[start:start + len(exo_horizons)]
     assert [int(row[0]) for row in exo_rows] == list(exo_horizons)
-    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) for row in exo_rows)
+    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 1 <= int(row[4]) <= 100 for row in exo_rows)
     cosim = [row for row in rows if row[:1] in (["native"], ["pythonfmu"])]
     # ours, libcosim, their ratio; for the native FMUs also the FMUs' own C and each master's overhead
     assert [row[0] for row in cosim] == [kind for kind in cosim_kinds for _ in range(6 if kind == "native" else 3)]

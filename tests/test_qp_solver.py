@@ -116,6 +116,7 @@ def _c_solver(folder: Path, n: int, m: int):
     handle = ctypes.CDLL(str(library))
     for name in ("ppc_daqp_arena_peak", "ppc_daqp_arena_blocks"):
         getattr(handle, name).restype = ctypes.c_size_t
+    handle.ppc_daqp_max_iterations.restype = ctypes.c_int
     return ca.external("qp_daqp", str(library)), function, handle
 
 
@@ -135,6 +136,8 @@ def test_our_c_build_of_daqp_is_casadis_solver_bit_for_bit(corpus, tmp_path):
         assert c.tobytes() == py.tobytes(), f"QP {k}: C {c} against CasADi's {py}"
         assert library.ppc_daqp_arena_blocks() == 0
     assert not library.ppc_daqp_arena_overflowed() and 0 < library.ppc_daqp_arena_peak() <= daqp.arena_bytes(3, 2)
+    # Each solve reports its iterations: a 3-variable QP with 5 two-sided constraints takes a few, far below the cap.
+    assert 1 <= library.ppc_daqp_max_iterations() <= 20
 
 
 def test_the_arena_holds_the_largest_siso_qp(tmp_path):

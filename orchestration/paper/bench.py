@@ -32,6 +32,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -93,10 +94,20 @@ def build_dir_of(native: Path) -> Path:
     return native.parents[1] / "build"
 
 
+class StepTiming(NamedTuple):
+    """One internal step of generated C over a run: median, maximum and 99.9th percentile (ns), and the most
+    iterations one of its QP solves took (None for a model without the QP solver)."""
+
+    median: float
+    maximum: float
+    p999: float
+    iterations: int | None
+
+
 def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
                         parameters: dict[int, float] | None = None,
-                        inputs: np.ndarray | None = None) -> tuple[float, float, float]:
-    """(median, max, 99.9th percentile) nanoseconds of one internal step of the generated C: the
+                        inputs: np.ndarray | None = None) -> StepTiming:
+    """The :class:`StepTiming` of one internal step of the generated C: the
     runtime's outputs (the solve stages and output), then its update.
 
     Compiles ``step_bench.c`` (beside this module) against the sources left in ``build_dir`` by
@@ -109,11 +120,12 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
     harness = Path(build_dir) / model_name / "step_bench"
     model_source = sources / model_source_name(model_name)
     # Compiled once per build (a rebuild of the FMU clears its folder, and the harness with it).
+    solver = sorted(sources.glob("daqp_*.c"))  # the QP solver's C, if the model has one
     if not harness.exists():
         compiler = os.environ.get("CC", "cc")
         command = [compiler, *OPTIMIZATION_FLAGS, "-std=c99", "-D_POSIX_C_SOURCE=199309L", "-Wno-unused-function",
-                   f"-I{sources}", "-o", str(harness), str(model_source), str(sources / RUNTIME_FILES[0].name),
-                   *map(str, sorted(sources.glob("daqp_*.c"))), str(STEP_BENCH), "-lm"]  # with the QP solver's C
+                   *(["-DPPC_HAS_DAQP"] if solver else []), f"-I{sources}", "-o", str(harness), str(model_source),
+                   str(sources / RUNTIME_FILES[0].name), *map(str, solver), str(STEP_BENCH), "-lm"]
         result = subprocess.run(command, capture_output=True, text=True, check=False)
         if result.returncode != 0:
             raise BuildError(f"compiling the step harness of {model_name} failed:\n{result.stderr}")
@@ -122,12 +134,13 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
     if inputs is not None:
         input_file = str(Path(build_dir) / model_name / "step_bench_inputs.txt")
         np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
-    run = subprocess.run([str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
+    pinned = ["taskset", "-c", "0"] if shutil.which("taskset") else []  # one core: no migration mid-run
+    run = subprocess.run([*pinned, str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
                          check=False)
     if run.returncode != 0:
         raise RuntimeError(f"the step harness of {model_name} failed (exit status {run.returncode}): {run.stderr}")
-    median, maximum, p999, _ = run.stdout.split()
-    return float(median), float(maximum), float(p999)
+    fields = run.stdout.split()
+    return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), int(fields[4]) if solver else None)
 
 
 def time_law_steps(law: Law, n_steps: int = 5000) -> np.ndarray:
@@ -226,7 +239,7 @@ def fmu_bench_lines(n_steps: int, builds: BenchBuilds, with_twins: bool = True) 
         rows = [("CasADi from Python", time_python_update(spec, starts, internal, n_steps))]
         native = builds.native(spec)
         rows.append(("native FMU via fmpy", time_fmu_steps(native, n_steps, parameters=parameters)))
-        median_ns, max_ns, _ = time_generated_step(build_dir_of(native), name, 20 * n_steps)
+        median_ns, max_ns, *_ = time_generated_step(build_dir_of(native), name, 20 * n_steps)
         rows.append(("generated C alone", np.array([median_ns, max_ns]) * internal / 1000.0))
         if with_twins and name in PYTHON_FMUS:
             twin = builds.twin(spec)
@@ -271,7 +284,7 @@ def exo_bench_lines(n_steps: int, builds: BenchBuilds) -> list[str]:
         rows = [("CasADi from Python", np.median(times), times.max())]
         fmu_times = time_fmu_steps(native, n_steps, {"mode": int(mode)}, inputs)
         rows.append(("native FMU via fmpy", np.median(fmu_times), fmu_times.max()))
-        median_ns, max_ns, _ = time_generated_step(build_dir_of(native), spec.model_name, n_steps,
+        median_ns, max_ns, *_ = time_generated_step(build_dir_of(native), spec.model_name, n_steps,
                                                    {SLOT_INDEX["mode"]: int(mode)}, inputs)
         rows.append(("generated C alone", median_ns / 1000.0, max_ns / 1000.0))
         lines += [f"{mode.name:12s} {how:22s} {median:10.3f} {maximum:10.3f}" for how, median, maximum in rows]
@@ -279,16 +292,19 @@ def exo_bench_lines(n_steps: int, builds: BenchBuilds) -> list[str]:
 
 
 def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
-                   builds: BenchBuilds) -> tuple[float, float, float]:
+                   builds: BenchBuilds, steps: int | None = None) -> tuple[float, float, float, int | None]:
     """(median, 99.9th percentile, maximum) microseconds per step of ``spec``'s generated C, with the
-    parameter ``values`` (by FMU name), replaying the rows of ``inputs`` once each."""
+    parameter ``values`` (by FMU name), over ``steps`` steps (default: the rows of ``inputs`` once each; more
+    replay them cyclically); and the most iterations of one QP solve (None without the QP solver)."""
     native = builds.native(spec)
     slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
-    median_ns, max_ns, p999_ns = time_generated_step(build_dir_of(native), spec.model_name, len(inputs),
-                                                     {slots[name]: value for name, value in values.items()}, inputs)
-    return median_ns / 1000.0, p999_ns / 1000.0, max_ns / 1000.0
+    timing = time_generated_step(build_dir_of(native), spec.model_name, steps or len(inputs),
+                                 {slots[name]: value for name, value in values.items()}, inputs)
+    return timing.median / 1000.0, timing.p999 / 1000.0, timing.maximum / 1000.0, timing.iterations
 
 
+#: Steps each MPC's generated C is timed over (its closed loop's inputs replayed cyclically).
+BENCH_MPC_STEPS = 100_000
 #: Horizons N timed for MPC-PPC, each with the FMU's control horizon M.
 MPC_HORIZONS = (5, 10, 20)
 #: The MPC-PPC run timed: Example 2's estimates controlling the true plant, |u| <= 0.3, |du| <= 0.05,
@@ -323,17 +339,19 @@ def qp_solver_lines(seconds: float = MPC_BENCH_SECONDS, random_count: int = 5000
 
 
 def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZONS,
-                    seconds: float = MPC_BENCH_SECONDS) -> list[str]:
-    """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over a
-    closed loop of ``seconds`` (s)."""
+                    seconds: float = MPC_BENCH_SECONDS, steps: int = BENCH_MPC_STEPS) -> list[str]:
+    """Generated C of law 4 alone, per control step: median, 99.9th percentile and maximum over ``steps`` steps
+    replaying a closed loop of ``seconds`` (s), and the most iterations of one QP."""
     samples = round(seconds / T)
     y_ref = (np.arange(samples + 1) // round(1.0 / T) % 2 == 0).astype(float)
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)
     lines = [f"MPC-PPC (SISO law 4), generated C alone, per control step (solve, outputs, update) over a "
              f"{seconds:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
-             f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, qrqp capped at "
-             f"{FMU_MPC.max_iter} iterations",
-             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s}"]
+             f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, DAQP capped at "
+             f"{FMU_MPC.max_iter} iterations; timed over {steps} steps (the loop's inputs replayed "
+             "cyclically), pinned to one core where taskset is found; max_iter: the most iterations of one QP",
+             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s} "
+             f"{'max_iter':>9s}"]
     for horizon in horizons:
         mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
                             du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
@@ -341,10 +359,10 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
         record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
         inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
         spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
-        median, p999, maximum = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc), inputs,
-                                               builds)
+        median, p999, maximum, iterations = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc),
+                                                           inputs, builds, steps)
         lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
-                     f"{int(np.sum(record['qp_fallback'])):13d}")
+                     f"{int(np.sum(record['qp_fallback'])):13d} {iterations:9d}")
     return lines
 
 
@@ -353,7 +371,7 @@ EXO_MPC_HORIZONS = (5, 10, 20, 40)
 
 
 def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC_HORIZONS,
-                        seconds: float = DURATION) -> list[str]:
+                        seconds: float = DURATION, steps: int = BENCH_MPC_STEPS) -> list[str]:
     """Generated C of mode 3 alone (three joints), per control step: median, 99.9th percentile and
     maximum over ``seconds`` (s) of Example 3 (10 s unless told).
 
@@ -366,12 +384,14 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
     tuning = default_mpc()
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
-             f"of the N = {tuning.horizon} run), M = {tuning.moves}, qrqp capped at {tuning.max_iter} iterations",
-             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s}"]
+             f"of the N = {tuning.horizon} run), M = {tuning.moves}, DAQP capped at {tuning.max_iter} iterations; "
+             f"timed over {steps} steps (the inputs replayed cyclically), pinned as above",
+             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s}"]
     for horizon in horizons:
         spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
-        median, p999, maximum = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds)
-        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f}")
+        median, p999, maximum, iterations = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds,
+                                                           steps)
+        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} {iterations:9d}")
     return lines
 
 
@@ -499,7 +519,7 @@ def sea_cost_lines(builds: BenchBuilds) -> list[str]:
     """The SEA plant's substep against the libm calls its model needs (:mod:`.plant_cost`)."""
     spec = NATIVE_FMUS["SEAExoskeleton"]()
     build = build_dir_of(builds.native(spec))
-    median_ns, _, _ = time_generated_step(build, spec.model_name, 20000)
+    median_ns = time_generated_step(build, spec.model_name, 20000).median
     return plant_cost_lines(build / spec.model_name / "sources", spec.model_name, median_ns, build / "cost")
 
 
@@ -509,7 +529,7 @@ def _fmu_c_us_per_step(builds: BenchBuilds, name: str) -> float:
     sampled = spec.exact_step and spec.step_size_parameter is not None
     internal = 1 if sampled else round(COMMUNICATION_STEP / spec.step_size)
     overrides = {spec.step_size_index(): COMMUNICATION_STEP} if sampled else None
-    median_ns, _, _ = time_generated_step(build_dir_of(builds.native(spec)), name, 20000, parameters=overrides)
+    median_ns = time_generated_step(build_dir_of(builds.native(spec)), name, 20000, parameters=overrides).median
     return median_ns * internal / 1000.0
 
 
@@ -546,7 +566,7 @@ def end_to_end_lines(fmu_dir: Path, work: Path, repeats: int) -> list[str]:
 
 #: The short form (``quick``): one horizon per MPC over a shorter closed loop, the native co-simulation
 #: once, no pythonfmu twins (neither timed alone nor co-simulated).
-QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS = (5,), (5,), 0.5
+QUICK_MPC_HORIZONS, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS, QUICK_MPC_STEPS = (5,), (5,), 0.5, 2000
 
 
 def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
@@ -565,12 +585,12 @@ def run_bench(n_steps: int = 5000, quick: bool = False) -> str:
         lines.append("")
         lines += exo_bench_lines(20 * n_steps, builds)  # 100 000 steps at the default 5000
         lines.append("")
-        lines += (mpc_bench_lines(builds, QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
+        lines += (mpc_bench_lines(builds, QUICK_MPC_HORIZONS, QUICK_MPC_SECONDS, QUICK_MPC_STEPS) if quick
                   else mpc_bench_lines(builds))
         lines.append("")
         lines += qp_solver_lines(QUICK_MPC_SECONDS, 200) if quick else qp_solver_lines()
         lines.append("")
-        lines += (exo_mpc_bench_lines(builds, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS) if quick
+        lines += (exo_mpc_bench_lines(builds, QUICK_EXO_MPC_HORIZONS, QUICK_MPC_SECONDS, QUICK_MPC_STEPS) if quick
                   else exo_mpc_bench_lines(builds))
         lines.append("")
         lines += fmu_bench_lines(n_steps, builds, with_twins=not quick)

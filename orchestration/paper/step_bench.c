@@ -2,7 +2,8 @@
  * Timing harness for the generated C of one model: runs the runtime's outputs and then its
  * update (the solve stages, output and update: one internal step, what a sample costs) N times
  * from the initial state, timing each, and prints the median, the maximum and the 99.9th percentile in
- * nanoseconds. Arguments: N; an input file ("-" for the start values), whose
+ * nanoseconds (and, for a model with the QP solver, -DPPC_HAS_DAQP, the most iterations of one of its solves).
+ * Arguments: N; an input file ("-" for the start values), whose
  * rows of MODEL_NU numbers are used in turn, sample by sample, cyclically; then
  * pairs "slot value" that override parameters (slot in p). Exits nonzero, with a message, if
  * the initial state or an evaluation fails. Hand-written; compiled against the FMU's sources.
@@ -13,6 +14,9 @@
 #include <time.h>
 
 #include "model_runtime.h"
+#ifdef PPC_HAS_DAQP
+#include "daqp_support.h"
+#endif
 
 static int compare(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
@@ -93,7 +97,11 @@ int main(int argc, char **argv) {
     for (i = 0; i < MODEL_NX; i++) checksum += m.x[i]; /* keeps the work observable */
     for (i = 0; i < MODEL_NY; i++) checksum += m.y[i];
     qsort(times, (size_t)n, sizeof(double), compare);
-    printf("%.1f %.1f %.1f %.17g\n", times[n / 2], times[n - 1], times[(long)(0.999 * (double)(n - 1))], checksum);
+    printf("%.1f %.1f %.1f %.17g", times[n / 2], times[n - 1], times[(long)(0.999 * (double)(n - 1))], checksum);
+#ifdef PPC_HAS_DAQP
+    printf(" %d", ppc_daqp_max_iterations()); /* the most iterations of one QP solve over the run */
+#endif
+    printf("\n");
     free(times);
     free(rows);
     return 0;

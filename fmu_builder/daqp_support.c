@@ -1,5 +1,6 @@
-/* A static arena for DAQP's allocations (see daqp_arena.h), one per thread (PPC_THREAD_LOCAL). */
-#include "daqp_arena.h"
+/* The arena for DAQP's allocations and the count of its iterations (see daqp_support.h), one of each per thread
+ * (PPC_THREAD_LOCAL). */
+#include "daqp_support.h"
 
 #define PPC_ALIGN 16
 
@@ -8,7 +9,7 @@ static PPC_THREAD_LOCAL union {
     double alignment; /* a double's alignment at least; blocks are rounded to PPC_ALIGN within */
 } arena;
 static PPC_THREAD_LOCAL size_t used, blocks, peak;
-static PPC_THREAD_LOCAL int overflowed;
+static PPC_THREAD_LOCAL int overflowed, most_iterations;
 
 void *ppc_daqp_malloc(size_t bytes)
 {
@@ -35,3 +36,11 @@ void ppc_daqp_free(void *block)
 size_t ppc_daqp_arena_peak(void) { return peak; }
 size_t ppc_daqp_arena_blocks(void) { return blocks; }
 int ppc_daqp_arena_overflowed(void) { return overflowed; }
+
+void ppc_daqp_count_iterations(int iterations)
+{
+    if (iterations > most_iterations)
+        most_iterations = iterations;
+}
+
+int ppc_daqp_max_iterations(void) { return most_iterations; }

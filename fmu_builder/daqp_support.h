@@ -1,9 +1,11 @@
-/* The allocator that DAQP's sources are rewritten to use (fmu_builder/daqp.py): a static arena, so that a QP
- * solve takes no memory from the heap. DAQP allocates its workspace when a solve sets up and frees all of it
+/* What DAQP's build takes from us (fmu_builder/daqp.py): the allocator its sources are rewritten to use, and the
+ * count of its iterations that the generated code reports after each solve.
+ *
+ * The allocator is a static arena, so that a QP solve takes no memory from the heap. DAQP allocates its workspace when a solve sets up and frees all of it
  * when the solve ends; the arena is emptied when its last block is freed, so every solve starts from an empty
  * arena. A request that does not fit returns NULL (ppc_daqp_arena_overflowed() then says so). */
-#ifndef PPC_DAQP_ARENA_H
-#define PPC_DAQP_ARENA_H
+#ifndef PPC_DAQP_SUPPORT_H
+#define PPC_DAQP_SUPPORT_H
 
 #include <stddef.h>
 
@@ -26,5 +28,10 @@ size_t ppc_daqp_arena_peak(void);
 size_t ppc_daqp_arena_blocks(void);
 /* 1 once a request did not fit. */
 int ppc_daqp_arena_overflowed(void);
+
+/* The iterations of the solve just made (called by the generated code), and the most of one solve since the
+ * program started, on this thread. */
+void ppc_daqp_count_iterations(int iterations);
+int ppc_daqp_max_iterations(void);
 
 #endif
