@@ -307,6 +307,7 @@ def test_shipped_siso_scenarios_equal_the_python_runs(fmus, name):
     assert_allclose(records["controller.tau_e"], tau_e, rtol=0, atol=tolerance)
     if mpc is not None:
         assert_allclose(records["controller.qp_fallback"], python["qp_fallback"], rtol=0, atol=0)
+        assert not records["controller.qp_fallback"].any()  # the shipped MPC scenario needs no fallback
         assert np.abs(np.diff(np.r_[0.0, records["controller.u"]])).max() <= mpc.du_max * (1 + 1e-12)
 
 
