@@ -110,7 +110,8 @@ class MpcController(SisoController):
     def __init__(self, model: ArxModel, params: SisoLawParameters, mpc: mpc_laws.MpcParameters) -> None:
         super().__init__(model, params)
         self.mpc = mpc
-        self.solve = mpc_laws.mpc_solve_function(model.na, model.nb, mpc.horizon, mpc.moves, mpc.max_iter)
+        self.solve = mpc_laws.mpc_solve_function(model.na, model.nb, mpc.horizon, mpc.moves, mpc.max_iter,
+                                                 mpc.qp_solver)
         self.function = mpc_laws.mpc_law_function(model.na, model.nb, mpc.horizon, mpc.moves)
         self._p = mpc_laws.parameter_vector(model, params, mpc)
         self.state = mpc_laws.initial_state(model.na, model.nb, params, mpc.moves)

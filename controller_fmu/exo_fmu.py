@@ -125,7 +125,8 @@ def _with_mode_3(mpc: exo_mpc.ExoMpcParameters, x, w, p, modes_0_2: tuple) -> tu
     n_exo, n_mpc = len(PARAMETER_SLOTS), len(exo_mpc.parameter_names())
     p_exo, p_mpc = p[:n_exo], p[n_exo:n_exo + n_mpc]
     mode = MpcMode.build(p[SLOT_INDEX["mode"]] == int(ExoMode.MPC_FF_PPC), [x, w, p], [
-        (f"exo_solve_{joint}", exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i)(
+        (f"exo_solve_{joint}", exo_mpc.exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i,
+                                                               mpc.qp_solver)(
             x, w, p_exo, p_mpc)) for i, joint in enumerate(JOINT_NAMES)])
     tau_3, x_next_3, diag_3 = exo_mpc.exo_mpc_law_function(mpc.horizon, mpc.moves)(x, w, p_exo, p_mpc, mode.s)
     start = exo_mpc.DIAGNOSTICS.index("qp_fallback") * N - (N - 1)

@@ -84,7 +84,8 @@ from .exo_laws import initial_state as exo_initial_state
 from .exo_laws import named_parameters
 from .exo_laws import parameter_vector as exo_parameter_vector
 from .nominal_model import TABLE1, NominalModel
-from .mpc_laws import prediction_matrices, qp_result_function, qp_solve_function, solution_size
+from .mpc_laws import (QP_SOLVER, check_qp_solver, prediction_matrices, qp_result_function, qp_solve_function,
+                       solution_size)
 
 #: Order (na = nb) of each joint's ARX model.
 JOINT_ORDER = 5
@@ -139,6 +140,8 @@ class ExoMpcParameters:
         N (1..200) and M (1..N), samples; fixed when an FMU is built.
     max_iter : int
         the QP solver's iteration cap, >= 1; fixed when an FMU is built.
+    qp_solver : str
+        one of :data:`controller_fmu.mpc_laws.QP_SOLVERS`; fixed when an FMU is built.
     dtau_max, mpc_weight_error, mpc_weight_input, mpc_weight_increment : tuple of 3 float
         :data:`JOINT_TUNING`.
     models : tuple of 3 ArxModel
@@ -152,6 +155,7 @@ class ExoMpcParameters:
     horizon: int = 40
     moves: int = 3
     max_iter: int = 100
+    qp_solver: str = QP_SOLVER
     dtau_max: tuple[float, float, float] = (3.0, 3.0, 3.0)
     mpc_weight_error: tuple[float, float, float] = (1.0, 1.0, 1.0)
     mpc_weight_input: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -159,6 +163,7 @@ class ExoMpcParameters:
     models: tuple[ArxModel, ...] = field(default_factory=joint_models)
 
     def __post_init__(self) -> None:
+        check_qp_solver(self.qp_solver)
         for name, low, high in (("horizon", 1, 200), ("moves", 1, self.horizon), ("max_iter", 1, 10_000)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -284,13 +289,14 @@ def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list
 
 
 @functools.lru_cache(maxsize=None)
-def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int, joint: int) -> ca.Function:
+def exo_mpc_solve_function(horizon: int, moves: int, max_iter: int, joint: int,
+                           solver: str = QP_SOLVER) -> ca.Function:
     """``solve(x, w, p, p_mpc) -> s_joint``: the QP of one joint (0 hip, 1 knee, 2 ankle) at this sample,
     solved by DAQP (the expensive stage; :func:`exo_mpc_law_function` judges and applies the three).
     One function per joint, so that one joint's failed solve does not void the others' solutions."""
     x, w, p, p_mpc = _symbols(moves)
     problems, _ = _joint_problems(horizon, moves, x, w, p, p_mpc)
-    s = qp_solve_function(horizon, moves, max_iter)(*problems[joint])
+    s = qp_solve_function(horizon, moves, max_iter, solver)(*problems[joint])
     return ca.Function(f"exo_mpc_solve_{JOINT_NAMES[joint]}_N{horizon}_M{moves}", [x, w, p, p_mpc], [s],
                        ["x", "w", "p", "p_mpc"], ["s"])
 
@@ -344,7 +350,8 @@ class ExoMpcController:
         mpc = default_mpc() if mpc is None else mpc
         if params.mode != ExoMode.MPC_FF_PPC:
             raise ValueError(f"mode = {params.mode!r}: ExoMpcController runs mode 3 (MPC_FF_PPC)")
-        self.solves = [exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i) for i in range(N)]
+        self.solves = [exo_mpc_solve_function(mpc.horizon, mpc.moves, mpc.max_iter, i, mpc.qp_solver)
+                       for i in range(N)]
         self.law = exo_mpc_law_function(mpc.horizon, mpc.moves)
         self.p, self.p_mpc = exo_parameter_vector(params), parameter_vector(mpc)
         self.state = initial_state(params, mpc.moves)

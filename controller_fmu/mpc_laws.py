@@ -76,6 +76,9 @@ NO_BOUND = 1e20
 NO_LIMIT = 1e30
 #: The QP solver: CasADi's interface to DAQP (fmu_builder/daqp.py builds its C into the FMUs and the C export).
 QP_SOLVER = "daqp"
+#: The solvers an MPC may be built with: DAQP, and CasADi's qrqp, the one it replaced, kept for the bench's
+#: comparison in one run (it misjudges some QPs: see the module docstring).
+QP_SOLVERS = ("daqp", "qrqp")
 #: DAQP's primal feasibility tolerance (its default is 1e-6): the scaled QP's bounds and rows within 1e-9.
 QP_PRIMAL_TOLERANCE = 1e-9
 #: Control horizon M unless one is given: few decisions keep the active-set iterations cheap.
@@ -106,6 +109,8 @@ class MpcParameters:
         True: MPC-PPC (the target moved by E*(k+1)); False: MPC alone.
     max_iter : int
         the QP solver's iteration cap, >= 1.
+    qp_solver : str
+        one of :data:`QP_SOLVERS` (default :data:`QP_SOLVER`).
     """
 
     horizon: int = 10
@@ -116,8 +121,10 @@ class MpcParameters:
     du_max: float = math.inf
     ppc: bool = True
     max_iter: int = 100
+    qp_solver: str = QP_SOLVER
 
     def __post_init__(self) -> None:
+        check_qp_solver(self.qp_solver)
         for name, low, high in (("horizon", 1, 50), ("max_iter", 1, 10_000)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -255,10 +262,23 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
                         x0 / d, d], list(QP_INPUTS), ["h", "g", "a", "lba", "uba", "lbx", "ubx", "x0", "d"])
 
 
+def check_qp_solver(name: str) -> None:
+    """ValueError unless ``name`` is one of :data:`QP_SOLVERS`."""
+    if name not in QP_SOLVERS:
+        raise ValueError(f"qp_solver = {name!r}: expected one of {QP_SOLVERS}")
+
+
+def _solver_options(solver: str, max_iter: int) -> dict:
+    if solver == "qrqp":
+        return {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
+                "error_on_fail": False}
+    return {"error_on_fail": False, "daqp": {"iter_limit": max_iter, "primal_tol": QP_PRIMAL_TOLERANCE}}
+
+
 @functools.lru_cache(maxsize=None)
-def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
-    """``qp_solve(*QP_INPUTS) -> s``: :data:`QP_SOLVER` on :func:`qp_problem`, capped at ``max_iter``
-    iterations; ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
+def qp_solve_function(horizon: int, moves: int, max_iter: int, solver: str = QP_SOLVER) -> ca.Function:
+    """``qp_solve(*QP_INPUTS) -> s``: ``solver`` (:data:`QP_SOLVERS`) on :func:`qp_problem`, capped at
+    ``max_iter`` iterations; ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
 
     A reported success is not trusted: :func:`qp_result_function` judges ``s`` itself. When the solver
     does not report success (iteration cap, infeasible data), the generated C returns an error code before
@@ -268,8 +288,9 @@ def qp_solve_function(horizon: int, moves: int, max_iter: int) -> ca.Function:
     """
     symbols = _qp_symbols(horizon, moves)
     h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
-    qp = ca.conic("mpc_qp", QP_SOLVER, {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
-                  {"error_on_fail": False, QP_SOLVER: {"iter_limit": max_iter, "primal_tol": QP_PRIMAL_TOLERANCE}})
+    check_qp_solver(solver)
+    qp = ca.conic("mpc_qp", solver, {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
+                  _solver_options(solver, max_iter))
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
                        [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
@@ -354,12 +375,13 @@ def _symbols(na: int, nb: int, moves: int) -> tuple[ca.MX, ca.MX, ca.MX]:
 
 
 @functools.lru_cache(maxsize=None)
-def mpc_solve_function(na: int, nb: int, horizon: int, moves: int, max_iter: int) -> ca.Function:
+def mpc_solve_function(na: int, nb: int, horizon: int, moves: int, max_iter: int,
+                       solver: str = QP_SOLVER) -> ca.Function:
     """``solve(x, w, p) -> s``: the QP of MPC(-PPC) at this sample, solved by :data:`QP_SOLVER` (the expensive
     stage; :func:`mpc_law_function` then judges and applies ``s``). Arguments as there."""
     x, w, p = _symbols(na, nb, moves)
     inputs, _ = _qp_inputs(na, nb, horizon, x, w, p)
-    s = qp_solve_function(horizon, moves, max_iter)(*inputs)
+    s = qp_solve_function(horizon, moves, max_iter, solver)(*inputs)
     return ca.Function(f"mpc_solve_na{na}_nb{nb}_N{horizon}_M{moves}", [x, w, p], [s], ["x", "w", "p"], ["s"])
 
 

@@ -205,7 +205,7 @@ def _with_law_4(mpc: MpcParameters, x, inputs, w, p, P, laws_0_3: tuple) -> tupl
     """
     # NO_LIMIT stands for no bound; the QP takes it as one (NO_LIMIT exceeds mpc_laws.NO_BOUND).
     p_mpc = ca.vertcat(_law_parameter_vector(Law.OSAC_PPC, P), 1.0, *[P[name] for name in MPC_PARAMETERS])
-    qp = mpc_solve_function(ORDER, ORDER, mpc.horizon, mpc.moves, mpc.max_iter)(x, w, p_mpc)
+    qp = mpc_solve_function(ORDER, ORDER, mpc.horizon, mpc.moves, mpc.max_iter, mpc.qp_solver)(x, w, p_mpc)
     mode = MpcMode.build(P["law"] == MPC_PPC, [x, inputs, p], [("siso_solve", qp)])
     u_4, x_next_4, diag_4 = mpc_law_function(ORDER, ORDER, mpc.horizon, mpc.moves)(x, w, p_mpc, mode.s)
     u, x_next, diag = laws_0_3

@@ -262,18 +262,19 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     for figures in law_rows.values():
         assert len(figures) == 3 and all(float(v) > 0 for v in figures)
     start = next(i for i, row in enumerate(rows) if row[:1] == ["MPC-PPC"]) + 2
-    mpc_rows = rows[start:start + len(mpc_horizons)]
-    assert [int(row[0]) for row in mpc_rows] == list(mpc_horizons)
+    mpc_rows = rows[start:start + 2 * len(mpc_horizons)]
+    assert [(int(row[0]), row[1]) for row in mpc_rows] == [(n, s) for n in mpc_horizons for s in ("daqp", "qrqp")]
     # median <= 99.9th percentile <= maximum; fallbacks counted over the samples of the run.
     samples = int(re.search(r"\((\d+) samples\)", out)[1])
-    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 0 <= int(row[4]) <= samples
+    assert all(0 < float(row[2]) <= float(row[3]) <= float(row[4]) and 0 <= int(row[5]) <= samples
                for row in mpc_rows)
-    # The most iterations of one QP, counted in the generated C: at least one per solve, within the cap.
-    assert all(1 <= int(row[5]) <= 100 for row in mpc_rows)
+    # The most iterations of one QP, counted in DAQP's generated C: at least one per solve, within the cap.
+    assert all(1 <= int(row[6]) <= 100 for row in mpc_rows if row[1] == "daqp")
     start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
-    exo_rows = rows[start:start + len(exo_horizons)]
-    assert [int(row[0]) for row in exo_rows] == list(exo_horizons)
-    assert all(0 < float(row[1]) <= float(row[2]) <= float(row[3]) and 1 <= int(row[4]) <= 100 for row in exo_rows)
+    exo_rows = rows[start:start + 2 * len(exo_horizons)]
+    assert [(int(row[0]), row[1]) for row in exo_rows] == [(n, s) for n in exo_horizons for s in ("daqp", "qrqp")]
+    assert all(0 < float(row[2]) <= float(row[3]) <= float(row[4]) for row in exo_rows)
+    assert all(1 <= int(row[5]) <= 100 for row in exo_rows if row[1] == "daqp")
     cosim = [row for row in rows if row[:1] in (["native"], ["pythonfmu"])]
     # ours, libcosim, their ratio; for the native FMUs also the FMUs' own C and each master's overhead
     assert [row[0] for row in cosim] == [kind for kind in cosim_kinds for _ in range(6 if kind == "native" else 3)]

@@ -42,7 +42,7 @@ from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode
 from controller_fmu.exo_laws import fmu_parameters as exo_fmu_parameters
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from controller_fmu.exo_mpc import default_mpc
-from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.mpc_laws import QP_SOLVERS, MpcParameters
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import SAMPLE_TIME, FmuSpec, build_fmu
@@ -347,22 +347,25 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
     params = dataclasses.replace(law_parameters(Law.OSAC_PPC, 200.0), u_max=MPC_BENCH_U_MAX)
     lines = [f"MPC-PPC (SISO law 4), generated C alone, per control step (solve, outputs, update) over a "
              f"{seconds:g} s closed loop ({samples} samples): Example 2's estimates on the true plant, "
-             f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, DAQP capped at "
-             f"{FMU_MPC.max_iter} iterations; timed over {steps} steps (the loop's inputs replayed "
-             "cyclically), pinned to one core where taskset is found; max_iter: the most iterations of one QP",
-             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'qp_fallbacks':>13s} "
-             f"{'max_iter':>9s}"]
+             f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, each solver capped at "
+             f"{FMU_MPC.max_iter} iterations (DAQP, the FMUs'; qrqp, the one it replaced); timed over {steps} steps "
+             "(the loop's inputs replayed cyclically), pinned to one core where taskset is found; max_iter: the "
+             "most iterations of one QP (DAQP's count)",
+             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
+             f"{'qp_fallbacks':>13s} {'max_iter':>9s}"]
     for horizon in horizons:
-        mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
-                            du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter)
-        # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
-        record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
-        inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
-        spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter))
-        median, p999, maximum, iterations = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc),
-                                                           inputs, builds, steps)
-        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
-                     f"{int(np.sum(record['qp_fallback'])):13d} {iterations:9d}")
+        for solver in QP_SOLVERS:
+            mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
+                                du_max=MPC_BENCH_DU_MAX, max_iter=FMU_MPC.max_iter, qp_solver=solver)
+            # The controller's inputs of the closed loop, replayed into the C: the same samples, in order.
+            record = simulate_siso(MpcController(EXAMPLE2_NOMINAL, params, mpc), ArxPlant(PLANT), y_ref)
+            inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
+            spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter,
+                                               qp_solver=solver))
+            median, p999, maximum, iterations = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc),
+                                                               inputs, builds, steps)
+            lines.append(f"{horizon:<10d} {solver:7s} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
+                         f"{int(np.sum(record['qp_fallback'])):13d} {'n/a' if iterations is None else iterations:>9}")
     return lines
 
 
@@ -384,14 +387,16 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
     tuning = default_mpc()
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
-             f"of the N = {tuning.horizon} run), M = {tuning.moves}, DAQP capped at {tuning.max_iter} iterations; "
-             f"timed over {steps} steps (the inputs replayed cyclically), pinned as above",
-             f"{'horizon N':10s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s}"]
+             f"of the N = {tuning.horizon} run), M = {tuning.moves}, each solver capped at {tuning.max_iter} "
+             f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above",
+             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s}"]
     for horizon in horizons:
-        spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon))
-        median, p999, maximum, iterations = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds,
-                                                           steps)
-        lines.append(f"{horizon:<10d} {median:10.3f} {p999:10.3f} {maximum:10.3f} {iterations:9d}")
+        for solver in QP_SOLVERS:
+            spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon, qp_solver=solver))
+            median, p999, maximum, iterations = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds,
+                                                               steps)
+            lines.append(f"{horizon:<10d} {solver:7s} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
+                         f"{'n/a' if iterations is None else iterations:>9}")
     return lines
 
 
