@@ -110,3 +110,8 @@ def test_a_reported_solution_off_its_active_set_is_refused():
 def test_bad_mpc_parameters_raise_naming_the_field(field, value, message):
     with pytest.raises(ValueError, match=f"^{message}"):
         MpcParameters(**{field: value})
+
+
+def test_an_unknown_qp_solver_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"qp_solver = 'osqp': expected one of \('daqp', 'qrqp'\)"):
+        MpcParameters(qp_solver="osqp")

@@ -30,9 +30,9 @@ def _square_wave(seconds: float) -> np.ndarray:
 
 def _corpus(closed_loop_seconds: float, random_count: int) -> list[qp_corpus.Qp]:
     """Example 2's MPC-PPC runs of the report (N = 5, 10; its step), the bench's square wave with |u| <= 0.3 and
-    |du| <= 0.05 (N = 10, 20), and random QPs of the MPC FMU's shape (N = 10, M = 3) and of the exoskeleton's
-    (N = 40, M = 3)."""
-    qps = []
+    |du| <= 0.05 (N = 10, 20), the joints' QPs of Example 3's mode 3 (the shipped scenario's MPC, along the gait),
+    and random QPs of the MPC FMU's shape (N = 10, M = 3) and of the exoskeleton's (N = 40, M = 3)."""
+    qps = qp_corpus.exo_closed_loop_qps(closed_loop_seconds)
     for mpc in MPC_RUNS:
         qps += qp_corpus.closed_loop_qps(mpc, step_reference(), u_max=math.inf)
     for horizon in (10, 20):
@@ -58,7 +58,7 @@ def corpus():
 
 
 def test_daqp_solves_every_qp_of_the_corpus_as_quadprog_does(corpus):
-    """Every QP (about 6 000: closed loops and random ones) reported solved, at quadprog's objective and within
+    """Every QP (about 9 000: closed loops and random ones) reported solved, at quadprog's objective and within
     its bounds. A solver that stops early, drops a row or misjudges a bound fails it."""
     results = qp_corpus.solve_with_casadi(corpus, "daqp", DAQP_OPTIONS)
     assert all(ok for _, ok in results), f"{sum(not ok for _, ok in results)} QPs not solved"
@@ -70,7 +70,7 @@ def test_daqp_solves_ten_thousand_closed_loop_and_random_qps_as_quadprog_does():
     pytest.importorskip("qpsolvers")
     pytest.importorskip("quadprog")
     qps = _corpus(5.0, 5000)
-    assert len(qps) >= 20000
+    assert len(qps) >= 40000
     results = qp_corpus.solve_with_casadi(qps, "daqp", DAQP_OPTIONS)
     assert all(ok for _, ok in results)
     _check_against_reference(qps, [x for x, _ in results])

@@ -314,9 +314,10 @@ MPC_BENCH_U_MAX, MPC_BENCH_DU_MAX, MPC_BENCH_SECONDS = 0.3, 0.05, 5.0
 
 
 def qp_solver_lines(seconds: float = MPC_BENCH_SECONDS, random_count: int = 5000) -> list[str]:
-    """The MPC's QPs solved by qrqp (the FMUs' solver) and by DAQP, from Python, against quadprog: closed loops of
-    law 4 (the square wave of :func:`mpc_bench_lines`, N = 10 and 20, ``seconds`` long) and ``random_count``
-    random QPs of each shape (N = 10 and 40, M = 3) (:mod:`.qp_corpus`)."""
+    """The MPC's QPs solved by DAQP (the FMUs' solver) and by qrqp (the one it replaced), from Python, against
+    quadprog: closed loops of law 4 (the square wave of :func:`mpc_bench_lines`, N = 10 and 20, ``seconds``
+    long) and of mode 3 (Example 3, ``seconds``), and ``random_count`` random QPs of each shape (N = 10 and 40,
+    M = 3) (:mod:`.qp_corpus`)."""
     from . import qp_corpus
 
     try:
@@ -329,13 +330,15 @@ def qp_solver_lines(seconds: float = MPC_BENCH_SECONDS, random_count: int = 5000
     for horizon in (10, 20):
         mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3, du_max=MPC_BENCH_DU_MAX)
         qps += qp_corpus.closed_loop_qps(mpc, y_ref, u_max=MPC_BENCH_U_MAX)
+    qps += qp_corpus.exo_closed_loop_qps(seconds)
     closed = len(qps)
     qps += qp_corpus.random_qps(random_count, 10, 3, seed=1) + qp_corpus.random_qps(random_count, 40, 3, seed=2)
     quiet = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
     solvers = {f"qrqp, max_iter {FMU_MPC.max_iter}": ("qrqp", {**quiet, "max_iter": FMU_MPC.max_iter}),
                "daqp 0.5.1, primal_tol 1e-9": ("daqp", {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})}
-    return ([f"QP solvers on {len(qps)} QPs of the MPC (M = {FMU_MPC.moves}): {closed} of closed loops of law 4, "
-             f"{len(qps) - closed} random; against quadprog"] + qp_corpus.solver_table(qps, solvers))
+    return ([f"QP solvers on {len(qps)} QPs of the MPC (M = {FMU_MPC.moves}): {closed} of closed loops (law 4, "
+             f"N = 10 and 20; mode 3's three joints over {seconds:g} s of Example 3), {len(qps) - closed} random; "
+             "against quadprog"] + qp_corpus.solver_table(qps, solvers))
 
 
 def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZONS,

@@ -4,7 +4,7 @@ Two sources, each QP in the scaled form the law hands its solver (:func:`control
 ``min 1/2 y'Hy + g'y`` subject to ``lba <= A y <= uba``, ``lbx <= y <= ubx``):
 
 * :func:`closed_loop_qps`: every sample's QP of a closed loop of Example 2's MPC-PPC (its estimates on the true
-  plant), as the law met them;
+  plant), as the law met them; :func:`exo_closed_loop_qps`: the joints' QPs of Example 3's mode 3;
 * :func:`random_qps`: seeded random QPs of the same shapes: random impulse responses over four decades, targets,
   bounds from tight to none (the FMU's 1e30), weights with and without an input penalty.
 
@@ -67,6 +67,33 @@ def closed_loop_qps(mpc: MpcParameters, reference: np.ndarray, u_max: float, q: 
 
     controller._law = recording
     simulate_siso(controller, ArxPlant(PLANT), reference)
+    return qps
+
+
+def exo_closed_loop_qps(seconds: float) -> list[Qp]:
+    """The three joints' QPs of every sample of Example 3's mode 3 (Table 2, the default MPC, the SEA leg along
+    the gait) over ``seconds`` (s), as the law met them."""
+    from unittest import mock
+
+    from controller_fmu import exo_mpc
+    from controller_fmu.exo_laws import ExoControllerParameters, ExoMode
+
+    from .exo_example import simulate_exo
+
+    mpc = exo_mpc.default_mpc()
+    x, w, p, p_mpc = exo_mpc._symbols(mpc.moves)
+    problems, _ = exo_mpc._joint_problems(mpc.horizon, mpc.moves, x, w, p, p_mpc)
+    data = [ca.Function("exo_qp_data", [x, w, p, p_mpc], list(qp_problem(mpc.horizon, mpc.moves)(*problem)))
+            for problem in problems]
+    qps = []
+    step = exo_mpc.ExoMpcController.step
+
+    def recording(controller, w_now):  # each joint's QP of this sample, from the state and inputs the law sees
+        qps.extend(_qp(f(controller.state, w_now, controller.p, controller.p_mpc)) for f in data)
+        return step(controller, w_now)
+
+    with mock.patch.object(exo_mpc.ExoMpcController, "step", recording):
+        simulate_exo(ExoControllerParameters(mode=ExoMode.MPC_FF_PPC), seconds, mpc=mpc)
     return qps
 
 
