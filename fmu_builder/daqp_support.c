@@ -9,7 +9,7 @@ static PPC_THREAD_LOCAL union {
     double alignment; /* a double's alignment at least; blocks are rounded to PPC_ALIGN within */
 } arena;
 static PPC_THREAD_LOCAL size_t used, blocks, peak;
-static PPC_THREAD_LOCAL int overflowed, most_iterations;
+static PPC_THREAD_LOCAL int overflowed, most_iterations, recent_iterations;
 
 void *ppc_daqp_malloc(size_t bytes)
 {
@@ -41,6 +41,15 @@ void ppc_daqp_count_iterations(int iterations)
 {
     if (iterations > most_iterations)
         most_iterations = iterations;
+    if (iterations > recent_iterations)
+        recent_iterations = iterations;
 }
 
 int ppc_daqp_max_iterations(void) { return most_iterations; }
+
+int ppc_daqp_take_iterations(void)
+{
+    int taken = recent_iterations;
+    recent_iterations = 0;
+    return taken;
+}

@@ -29,9 +29,11 @@ size_t ppc_daqp_arena_blocks(void);
 /* 1 once a request did not fit. */
 int ppc_daqp_arena_overflowed(void);
 
-/* The iterations of the solve just made (called by the generated code), and the most of one solve since the
- * program started, on this thread. */
+/* The iterations of the solve just made (called by the generated code); the most of one solve since the program
+ * started, on this thread; and the most since the last call of ppc_daqp_take_iterations (0 if none), which
+ * starts the count again. */
 void ppc_daqp_count_iterations(int iterations);
 int ppc_daqp_max_iterations(void);
+int ppc_daqp_take_iterations(void);
 
 #endif

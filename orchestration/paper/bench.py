@@ -95,13 +95,27 @@ def build_dir_of(native: Path) -> Path:
 
 
 class StepTiming(NamedTuple):
-    """One internal step of generated C over a run: median, maximum and 99.9th percentile (ns), and the most
-    iterations one of its QP solves took (None for a model without the QP solver)."""
+    """One internal step of generated C over a run: median, maximum and 99.9th percentile (ns), the most
+    iterations one of its QP solves took, and the cost of the step against its iterations (:func:`iteration_cost`;
+    both None for a model without the QP solver)."""
 
     median: float
     maximum: float
     p999: float
     iterations: int | None
+    cost: tuple[float, float] | None
+
+
+def iteration_cost(times_ns: np.ndarray, iterations: np.ndarray) -> tuple[float, float] | None:
+    """(fixed ns, ns per iteration) of a step, fitted (least squares) to the median time of the steps at each
+    iteration count that at least 20 steps had: medians, so that preemption does not count. None if fewer than
+    two counts qualify."""
+    counts = [k for k in np.unique(iterations) if np.sum(iterations == k) >= 20]
+    if len(counts) < 2:
+        return None
+    medians = [float(np.median(times_ns[iterations == k])) for k in counts]
+    per_iteration, fixed = np.polyfit(np.array(counts, dtype=float), medians, 1)
+    return float(fixed), float(per_iteration)
 
 
 def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
@@ -135,12 +149,18 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
         input_file = str(Path(build_dir) / model_name / "step_bench_inputs.txt")
         np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
     pinned = ["taskset", "-c", "0"] if shutil.which("taskset") else []  # one core: no migration mid-run
+    step_log = Path(build_dir) / model_name / "step_bench_log.txt"
+    environment = {**os.environ, "PPC_STEP_LOG": str(step_log)} if solver else None
     run = subprocess.run([*pinned, str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
-                         check=False)
+                         check=False, env=environment)
     if run.returncode != 0:
         raise RuntimeError(f"the step harness of {model_name} failed (exit status {run.returncode}): {run.stderr}")
     fields = run.stdout.split()
-    return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), int(fields[4]) if solver else None)
+    if not solver:
+        return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), None, None)
+    logged = np.loadtxt(step_log, ndmin=2)
+    return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), int(fields[4]),
+                      iteration_cost(logged[:, 0], logged[:, 1].astype(int)))
 
 
 def time_law_steps(law: Law, n_steps: int = 5000) -> np.ndarray:
@@ -292,15 +312,26 @@ def exo_bench_lines(n_steps: int, builds: BenchBuilds) -> list[str]:
 
 
 def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
-                   builds: BenchBuilds, steps: int | None = None) -> tuple[float, float, float, int | None]:
-    """(median, 99.9th percentile, maximum) microseconds per step of ``spec``'s generated C, with the
-    parameter ``values`` (by FMU name), over ``steps`` steps (default: the rows of ``inputs`` once each; more
-    replay them cyclically); and the most iterations of one QP solve (None without the QP solver)."""
+                   builds: BenchBuilds, steps: int | None = None) -> StepTiming:
+    """The :class:`StepTiming` of ``spec``'s generated C, in microseconds, with the parameter ``values`` (by FMU
+    name), over ``steps`` steps (default: the rows of ``inputs`` once each; more replay them cyclically)."""
     native = builds.native(spec)
     slots = {v.name: v.index for v in spec.variables if v.causality == "parameter"}
     timing = time_generated_step(build_dir_of(native), spec.model_name, steps or len(inputs),
                                  {slots[name]: value for name, value in values.items()}, inputs)
-    return timing.median / 1000.0, timing.p999 / 1000.0, timing.maximum / 1000.0, timing.iterations
+    cost = None if timing.cost is None else (timing.cost[0] / 1000.0, timing.cost[1] / 1000.0)
+    return StepTiming(timing.median / 1000.0, timing.maximum / 1000.0, timing.p999 / 1000.0, timing.iterations,
+                      cost)
+
+
+def _worst_case_cells(timing: StepTiming, cap: int) -> str:
+    """us per iteration, and the step's time predicted at its most iterations and at the cap (fixed + per
+    iteration times the count); n/a without a fit."""
+    if timing.cost is None:
+        return f"{'n/a':>9s} {'n/a':>10s} {'n/a':>10s}"
+    fixed, per_iteration = timing.cost
+    return (f"{per_iteration:9.3f} {fixed + per_iteration * timing.iterations:10.2f} "
+            f"{fixed + per_iteration * cap:10.2f}")
 
 
 #: Steps each MPC's generated C is timed over (its closed loop's inputs replayed cyclically).
@@ -353,9 +384,10 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, each solver capped at "
              f"{FMU_MPC.max_iter} iterations (DAQP, the FMUs'; qrqp, the one it replaced); timed over {steps} steps "
              "(the loop's inputs replayed cyclically), pinned to one core where taskset is found; max_iter: the "
-             "most iterations of one QP (DAQP's count)",
+             "most iterations of one QP (DAQP's count); us_iter: the step's time per iteration (a line through the "
+             "median time at each count), and the step's time it predicts at max_iter and at the cap",
              f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
-             f"{'qp_fallbacks':>13s} {'max_iter':>9s}"]
+             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
     for horizon in horizons:
         for solver in QP_SOLVERS:
             mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
@@ -365,10 +397,11 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
             inputs = np.column_stack([record["y_ref"], y_ref[1:len(record["y"]) + 1], record["y"]])
             spec = siso_fmu_spec(MpcParameters(horizon=horizon, moves=FMU_MPC.moves, max_iter=FMU_MPC.max_iter,
                                                qp_solver=solver))
-            median, p999, maximum, iterations = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc),
-                                                               inputs, builds, steps)
-            lines.append(f"{horizon:<10d} {solver:7s} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
-                         f"{int(np.sum(record['qp_fallback'])):13d} {'n/a' if iterations is None else iterations:>9}")
+            timing = time_spec_in_c(spec, fmu_parameters(EXAMPLE2_NOMINAL, params, mpc), inputs, builds, steps)
+            lines.append(f"{horizon:<10d} {solver:7s} {timing.median:10.3f} {timing.p999:10.3f} "
+                         f"{timing.maximum:10.3f} {int(np.sum(record['qp_fallback'])):13d} "
+                         f"{'n/a' if timing.iterations is None else timing.iterations:>9} "
+                         f"{_worst_case_cells(timing, FMU_MPC.max_iter)}")
     return lines
 
 
@@ -391,15 +424,17 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
              f"of the N = {tuning.horizon} run), M = {tuning.moves}, each solver capped at {tuning.max_iter} "
-             f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above",
-             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s}"]
+             f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above; columns as "
+             "above",
+             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s} "
+             f"{'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
     for horizon in horizons:
         for solver in QP_SOLVERS:
             spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon, qp_solver=solver))
-            median, p999, maximum, iterations = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds,
-                                                               steps)
-            lines.append(f"{horizon:<10d} {solver:7s} {median:10.3f} {p999:10.3f} {maximum:10.3f} "
-                         f"{'n/a' if iterations is None else iterations:>9}")
+            timing = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds, steps)
+            lines.append(f"{horizon:<10d} {solver:7s} {timing.median:10.3f} {timing.p999:10.3f} "
+                         f"{timing.maximum:10.3f} {'n/a' if timing.iterations is None else timing.iterations:>9} "
+                         f"{_worst_case_cells(timing, tuning.max_iter)}")
     return lines
 
 

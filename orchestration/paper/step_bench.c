@@ -40,6 +40,9 @@ int main(int argc, char **argv) {
     int i, which;
     static ModelData m;
     double *times = malloc((size_t)n * sizeof(double)), checksum = 0.0;
+    /* PPC_STEP_LOG names a file for one line per step: its time (ns) and, with the QP solver, the most
+     * iterations of one of its solves. */
+    FILE *step_log = getenv("PPC_STEP_LOG") ? fopen(getenv("PPC_STEP_LOG"), "w") : NULL;
     double *rows = NULL;
     long n_rows = 0;
     if (times == NULL || n < 1) return fail(1, "N must be a positive number of steps");
@@ -88,6 +91,13 @@ int main(int argc, char **argv) {
         status = model_outputs(&m);
         if (status == MODEL_OK) status = model_update(&m);
         times[k] = now_ns() - start;
+        if (step_log != NULL) {
+#ifdef PPC_HAS_DAQP
+            fprintf(step_log, "%.1f %d\n", times[k], ppc_daqp_take_iterations());
+#else
+            fprintf(step_log, "%.1f\n", times[k]);
+#endif
+        }
         if (status != MODEL_OK) {
             fprintf(stderr, "internal step %ld: the %s function failed\n", k,
                     status == MODEL_OUTPUT_FAILED ? "output" : "update");
@@ -96,6 +106,7 @@ int main(int argc, char **argv) {
     }
     for (i = 0; i < MODEL_NX; i++) checksum += m.x[i]; /* keeps the work observable */
     for (i = 0; i < MODEL_NY; i++) checksum += m.y[i];
+    if (step_log != NULL) fclose(step_log);
     qsort(times, (size_t)n, sizeof(double), compare);
     printf("%.1f %.1f %.1f %.17g", times[n / 2], times[n - 1], times[(long)(0.999 * (double)(n - 1))], checksum);
 #ifdef PPC_HAS_DAQP
