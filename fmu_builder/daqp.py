@@ -25,6 +25,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
+from .cache import cache_dir
 from .errors import BuildError
 
 VERSION = "0.5.1"
@@ -34,16 +35,6 @@ SUPPORT_FILES = tuple(Path(__file__).with_name(name) for name in ("daqp_support.
 #: The include line CasADi's generated code has, and the one that finds the headers beside it without options.
 GENERATED_INCLUDE = "#include <daqp/api.h>"
 LOCAL_INCLUDE = '#include "daqp/api.h"'
-
-
-def cache_dir() -> Path:
-    """Where the checked and rewritten sources are kept: ``$PPC_COSIM_CACHE`` (default
-    ``$XDG_CACHE_HOME/ppc-cosim``, else ``~/.cache/ppc-cosim``), ``daqp-<VERSION>``."""
-    if os.environ.get("PPC_COSIM_CACHE"):
-        base = Path(os.environ["PPC_COSIM_CACHE"])
-    else:
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ppc-cosim"
-    return base / f"daqp-{VERSION}"
 
 
 def _download(folder: Path) -> Path:
@@ -79,7 +70,7 @@ def _stamp() -> str:
 def prepared_sources() -> Path:
     """The folder of rewritten sources (``daqp/*.h``, ``daqp_*.c``, ``DAQP_LICENSE``), made on first use and
     again whenever this module's rewrite changes."""
-    target = cache_dir()
+    target = cache_dir() / f"daqp-{VERSION}"  # the checked and rewritten sources
     stamp = target / "complete"
     if stamp.is_file() and stamp.read_text(encoding="utf-8") == _stamp():
         return target

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fmu_builder.cache import cache_dir
+
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("step_loop.c", "csv_rows.c"))
 
 #: The kinds of operation of ``step_loop.c``.
@@ -60,13 +62,6 @@ def op_array(ops: list[StepOp]) -> ctypes.Array:
     return array
 
 
-def _cache_dir() -> Path:
-    if os.environ.get("PPC_COSIM_CACHE"):
-        return Path(os.environ["PPC_COSIM_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "ppc-cosim"
-
-
 def _compile(compiler: str, target: Path) -> bool:
     """Compile the library into ``target`` (atomically: workers of one machine may race); False if it cannot."""
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -88,7 +83,7 @@ def load() -> ctypes.CDLL | None:
     compiler = os.environ.get("CC", "cc")
     key = hashlib.sha256(b"".join(source.read_bytes() for source in SOURCES)
                          + f"{compiler} {platform.machine()}".encode()).hexdigest()[:16]
-    target = _cache_dir() / f"ppc-cosim-native-{key}.so"
+    target = cache_dir() / f"ppc-cosim-native-{key}.so"
     try:
         if not target.is_file() and not _compile(compiler, target):
             return None
