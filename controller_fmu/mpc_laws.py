@@ -26,7 +26,7 @@ Solver: DAQP 0.5.1 (a dual active-set QP solver for embedded MPC) through CasADi
 ``daqp`` interface, with a fixed iteration cap and a primal tolerance of 1e-9; its C
 is built into the FMUs and the exported library from the registry's sources
 (:mod:`fmu_builder.daqp`), allocating from a static arena. It was chosen by
-measurement (``ppc-cosim bench``, ``tests/test_qp_solver.py``): on 30 000 QPs of
+measurement (``ppc-cosim bench``, ``tests/test_qp_solver.py``): on 45 000 QPs of
 closed loops and random ones of the same shapes, DAQP met quadprog's objective to
 1e-8 and the bounds to 1e-9 on every one, where CasADi's qrqp missed 80 (some by
 the whole bound: a known class of qrqp failures, casadi issue 3141). The solution is
