@@ -65,6 +65,18 @@ def test_daqp_solves_every_qp_of_the_corpus_as_quadprog_does(corpus):
     _check_against_reference(corpus, [x for x, _ in results])
 
 
+def test_the_acceptance_test_accepts_every_daqp_solution_of_random_qps():
+    """The law's own acceptance test (KKT to 1e-6, bounds, multipliers on active bounds) on DAQP's raw solution of
+    2000 random QPs of the MPC FMU's shape: none rejected, so the fallback is left for failures, not for
+    solutions. A solver whose multipliers had the wrong sign convention, or a scaling bug, would be rejected."""
+    from controller_fmu.mpc_laws import qp_result_function, qp_solve_function
+
+    solve, judge = qp_solve_function(10, 3, 100), qp_result_function(10, 3)
+    rejected = [k for k, args in enumerate(qp_corpus.random_qp_inputs(2000, 10, 3, seed=4))
+                if float(judge(*args, solve(*args))[1]) != 1.0]
+    assert not rejected, f"{len(rejected)} rejected, first {rejected[:5]}"
+
+
 @pytest.mark.slow
 def test_daqp_solves_ten_thousand_closed_loop_and_random_qps_as_quadprog_does():
     pytest.importorskip("qpsolvers")

@@ -99,10 +99,17 @@ def exo_closed_loop_qps(seconds: float) -> list[Qp]:
 
 def random_qps(count: int, horizon: int, moves: int, seed: int = 0) -> list[Qp]:
     """``count`` seeded random QPs of the shape (N = ``horizon``, M = ``moves``), made by the law's own
-    :func:`~controller_fmu.mpc_laws.qp_problem` from random predictions, bounds and weights."""
-    rng = np.random.default_rng(seed)
+    :func:`~controller_fmu.mpc_laws.qp_problem` from :func:`random_qp_inputs`."""
     problem = qp_problem(horizon, moves)
-    qps = []
+    return [_qp(problem(*args)) for args in random_qp_inputs(count, horizon, moves, seed)]
+
+
+def random_qp_inputs(count: int, horizon: int, moves: int, seed: int = 0) -> list[list]:
+    """``count`` seeded random inputs of the law's QP (:data:`~controller_fmu.mpc_laws.QP_INPUTS`): predictions
+    from random impulse responses over four decades, targets, bounds from tight to none (the FMU's 1e30),
+    weights with and without an input penalty."""
+    rng = np.random.default_rng(seed)
+    inputs = []
     for _ in range(count):
         impulse = np.cumsum(rng.normal(0.0, 1.0, horizon)) * rng.choice([1e-3, 1e-1, 1.0, 10.0])
         G = np.zeros((horizon, horizon))
@@ -114,10 +121,9 @@ def random_qps(count: int, horizon: int, moves: int, seed: int = 0) -> list[Qp]:
         if w_u == 0.0 and w_du == 0.0 and np.linalg.cond(G[:, :moves]) > 1e6:
             w_du = 1e-3  # keep the QP strictly convex and its Hessian well conditioned
         spread = du_max if du_max < 1e20 else 1.0
-        args = [rng.normal(0.0, 1.0, horizon), G, rng.normal(), rng.uniform(-u_max, u_max), -u_max, u_max, du_max,
-                -du_max, du_max, 1.0, w_u, w_du, rng.uniform(-spread, spread, moves)]
-        qps.append(_qp(problem(*args)))
-    return qps
+        inputs.append([rng.normal(0.0, 1.0, horizon), G, rng.normal(), rng.uniform(-u_max, u_max), -u_max, u_max,
+                       du_max, -du_max, du_max, 1.0, w_u, w_du, rng.uniform(-spread, spread, moves)])
+    return inputs
 
 
 def objective(qp: Qp, x: np.ndarray) -> float:
