@@ -268,7 +268,8 @@ def check_qp_solver(name: str) -> None:
         raise ValueError(f"qp_solver = {name!r}: expected one of {QP_SOLVERS}")
 
 
-def _solver_options(solver: str, max_iter: int) -> dict:
+def solver_options(solver: str, max_iter: int) -> dict:
+    """The CasADi conic options the law builds ``solver`` (:data:`QP_SOLVERS`) with, capped at ``max_iter``."""
     if solver == "qrqp":
         return {"max_iter": max_iter, "print_iter": False, "print_header": False, "print_info": False,
                 "error_on_fail": False}
@@ -290,7 +291,7 @@ def qp_solve_function(horizon: int, moves: int, max_iter: int, solver: str = QP_
     h, g, a, lba, uba, lbx, ubx, x0, _ = qp_problem(horizon, moves)(*symbols)
     check_qp_solver(solver)
     qp = ca.conic("mpc_qp", solver, {"h": ca.Sparsity.dense(moves, moves), "a": a.sparsity()},
-                  _solver_options(solver, max_iter))
+                  solver_options(solver, max_iter))
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
                        [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])

@@ -284,8 +284,8 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     end_to_end = [row for row in rows if row[:1] in (["with"], ["without"])]
     assert [row[0] for row in end_to_end] == ["with", "without"] and all(float(v) > 0 for row in end_to_end
                                                                        for v in row[1:])
-    solvers = [row for row in rows if row[:1] in (["qrqp,"], ["daqp"])]
-    assert [row[0] for row in solvers] == ["qrqp,", "daqp"] and all(int(v) >= 0 for row in solvers
+    solvers = [row for row in rows if row[:1] in (["qrqp,"], ["daqp,"])]
+    assert [row[0] for row in solvers] == ["qrqp,", "daqp,"] and all(int(v) >= 0 for row in solvers
                                                                    for v in row[-5:-2])
     floor = [row for row in rows if row[:3] == ["measured", "/", "floor"]]
     assert len(floor) == 1 and float(floor[0][3]) > 0  # a ratio of two timings: its value is the bench's to show

@@ -13,14 +13,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller_fmu.mpc_laws import MpcParameters
+from controller_fmu.mpc_laws import MpcParameters, solver_options
 from fmu_builder import daqp
 from fmu_builder.errors import BuildError
 from orchestration.paper import qp_corpus
 from orchestration.paper.examples import MPC_RUNS, T, step_reference
 
 OBJECTIVE_TOLERANCE, VIOLATION_TOLERANCE = qp_corpus.OBJECTIVE_TOLERANCE, qp_corpus.VIOLATION_TOLERANCE
-DAQP_OPTIONS = {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}}
+DAQP_OPTIONS = solver_options("daqp", MpcParameters().max_iter)  # DAQP as the law builds it
 
 
 def _square_wave(seconds: float) -> np.ndarray:

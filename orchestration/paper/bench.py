@@ -42,7 +42,7 @@ from controller_fmu.exo_laws import SLOT_INDEX, ExoControllerParameters, ExoMode
 from controller_fmu.exo_laws import fmu_parameters as exo_fmu_parameters
 from controller_fmu.exo_laws import initial_state, parameter_vector
 from controller_fmu.exo_mpc import default_mpc
-from controller_fmu.mpc_laws import QP_SOLVERS, MpcParameters
+from controller_fmu.mpc_laws import QP_SOLVERS, MpcParameters, solver_options
 from controller_fmu.siso_fmu import FMU_MPC, fmu_parameters, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import SAMPLE_TIME, FmuSpec, build_fmu
@@ -364,9 +364,9 @@ def qp_solver_lines(seconds: float = MPC_BENCH_SECONDS, random_count: int = 5000
     qps += qp_corpus.exo_closed_loop_qps(seconds)
     closed = len(qps)
     qps += qp_corpus.random_qps(random_count, 10, 3, seed=1) + qp_corpus.random_qps(random_count, 40, 3, seed=2)
-    quiet = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
-    solvers = {f"qrqp, max_iter {FMU_MPC.max_iter}": ("qrqp", {**quiet, "max_iter": FMU_MPC.max_iter}),
-               "daqp 0.5.1, primal_tol 1e-9": ("daqp", {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}})}
+    # Each solver as the law builds it (mpc_laws.solver_options).
+    solvers = {f"{solver}, max_iter {FMU_MPC.max_iter}": (solver, solver_options(solver, FMU_MPC.max_iter))
+               for solver in ("qrqp", "daqp")}
     return ([f"QP solvers on {len(qps)} QPs of the MPC (M = {FMU_MPC.moves}): {closed} of closed loops (law 4, "
              f"N = 10 and 20; mode 3's three joints over {seconds:g} s of Example 3), {len(qps) - closed} random; "
              "against quadprog"] + qp_corpus.solver_table(qps, solvers))
