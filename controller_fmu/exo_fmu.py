@@ -17,7 +17,8 @@ prefix ``nominal_``); inputs ``q_ref[i]``, ``q_ref_next[i]``, ``dq_ref_next[i]``
 ``bound_upper[i]``, ``bound_lower[i]``, ``outside_funnel[i]``, ``tau_ff[i]``,
 ``measurement_hold`` and ``qp_fallback[i]``. Mode 3 adds the parameters of
 :func:`controller_fmu.exo_mpc.parameter_names` (joint models ``mpc_hip_a[j]``, ...,
-``dtau_max[i]``, the weights) and ``mpc_horizon``, ``mpc_moves`` (fixed at build).
+``dtau_max[i]``, the weights, ``mpc_weight_terminal[i]``) and ``mpc_horizon``, ``mpc_moves`` (fixed at
+build).
 
 ``PPCExoControllerDelayed`` (:func:`exo_delayed_fmu_spec`) is modes 0-2 with their outputs held one
 step: no direct feedthrough, for masters that exchange values only between steps.
@@ -134,11 +135,14 @@ def _with_mode_3(mpc: exo_mpc.ExoMpcParameters, x, w, p, modes_0_2: tuple) -> tu
     return mode, tuple(mode.choose((tau_3, x_next_3, diag_3[start:start + N]), (tau, x_next, ca.DM.zeros(N))))
 
 
-def _initial(sym, n_p: int, n_x: int) -> ca.Function:
-    """``x0(p)``: that of modes 0-2, then no MPC history."""
+def _initial(sym, n_p: int, mpc: exo_mpc.ExoMpcParameters | None) -> ca.Function:
+    """``x0(p)``: that of modes 0-2, then mode 3's (no history, the joints' cost-to-go weights)."""
     p = sym.sym("p", n_p)
     x0 = initial_state_function()(p[:len(PARAMETER_SLOTS)])
-    return ca.Function("exo_initial", [p], [ca.vertcat(x0, ca.DM.zeros(n_x - STATE_SIZE))])
+    if mpc is not None:
+        n_exo, n_mpc = len(PARAMETER_SLOTS), len(exo_mpc.parameter_names())
+        x0 = ca.vertcat(x0, exo_mpc.mpc_initial_function(mpc.moves)(p[n_exo:n_exo + n_mpc]))
+    return ca.Function("exo_initial", [p], [x0])
 
 
 @functools.lru_cache(maxsize=None)  # a spec is immutable: build its symbolic functions once
@@ -169,7 +173,7 @@ def _exo_fmu_spec(params: ExoControllerParameters, mpc: exo_mpc.ExoMpcParameters
                     "(Zhang et al. 2025, Eq. 33-36), and MPC + dynamics + PPC",
         update=ca.Function("exo_update", arguments, [x_next]),
         output=ca.Function("exo_output", arguments, [y]),
-        initial=_initial(sym, len(parameters), x.numel()),
+        initial=_initial(sym, len(parameters), mpc),
         step_size=params.T, step_size_parameter="T", exact_step=True,
         output_variability="discrete", variables=tuple(parameters + _io_variables(mpc)),
         check=ParameterCheck.combine("exo_check", [v.name for v in parameters], checks),
@@ -238,7 +242,8 @@ the friction's velocity scale must be positive.</p>
 mpc_&lt;joint&gt;_a[1..5], mpc_&lt;joint&gt;_b[1..5] (an ARX model in rad per N.m; the defaults are the nominal
 SEA joint with its spring, rotor and current loop, linearized and discretized), over mpc_horizon samples with mpc_moves decided
 increments (both fixed when the FMU is built), weights mpc_weight_error, mpc_weight_input, mpc_weight_increment,
-and the bounds |tau| &lt;= tau_max, |tau(k) - tau(k-1)| &lt;= dtau_max. Its target is the desired next error
+mpc_weight_terminal (on the joint model's infinite-horizon cost of the state at the horizon's end, computed once
+when initialization ends; a model whose cost does not converge is refused there), and the bounds |tau| &lt;= tau_max, |tau(k) - tau(k-1)| &lt;= dtau_max. Its target is the desired next error
 E*(k+1) of the PPC part. The three QPs are solved by DAQP, once per sample. A joint whose QP solution
 fails the acceptance test takes mode 2's torque, clipped to the bounds: qp_fallback[i] is then 1 and a warning
 is logged. Before the first sample the torque is taken as tau_0 + tau_ff(0).</p>

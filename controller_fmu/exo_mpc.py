@@ -11,9 +11,10 @@ The feed-forward ``tau_ff`` is the motor torque of Eq. 31 on the nominal model (
 the MPC acts on what is left, ``tau_fb = tau - tau_ff``, and on the deviation
 ``y = q - q_ref``. Per joint the model is the SEA joint linearized and decoupled from the
 others (the feed-forward carries gravity, the coupling and the reference's own motion),
-with the link inertia ``J = H_ii`` of the nominal model at the gait's mean posture:
+with the link inertia ``J = H_ii`` and the gravity stiffness ``k_g = dG_i/dq_i`` of the nominal
+model at the gait's mean posture:
 
-    J ddq          = K (theta - q) + D (dtheta - dq) - b_q dq                 (link)
+    J ddq          = K (theta - q) + D (dtheta - dq) - b_q dq - k_g q         (link)
     B ddtheta      = tau_m - K (theta - q) - D (dtheta - dq) - b_m dtheta     (rotor, B = J_m N^2)
     T_c dtau_m/dt  = tau_cmd - tau_m                                          (current loop)
 
@@ -23,6 +24,21 @@ an ARX model of order (5, 5) (:func:`joint_models`); the MPC predicts with it in
 like the SISO laws, so a slowly varying model error acts as a constant perturbation.
 The spring and the rotor are in the model because they dominate the joint: the rotor,
 B = J_m N^2 = 0.26 kg m^2 at every joint, outweighs the foot's 0.0097 kg m^2 many times.
+
+Why the locked-joint inertia H_ii and not the free-joint one 1/(H^-1)_ii: the other joints are
+not free but held to their references by their own controllers (a locked joint is the limit
+of a stiff one); and Table 1's mass matrix, as printed, is indefinite at the gait's mean
+posture (eigenvalues -0.022, 0.0095, 0.375 kg m^2), so that its free-joint inertia is
+negative at hip and knee: no physical model can be built on it. The gravity stiffness
+(11.5, 2.6 and 0.0015 N.m/rad) changes the tracking little; it is kept because it belongs
+to the deviation's dynamics. One model per joint at one posture (not scheduled along the
+gait): the increments absorb the slow change of the joint's terms as a perturbation.
+
+Terminal cost: the horizon N = 10 (10 ms) is short against the joints' spring-rotor periods
+(72, 50 and 37 ms), and alone it does not track (RMS errors of 15-23 degrees). The predicted
+state at the horizon's end is therefore charged with ``w_t`` times the joint model's
+infinite-horizon cost of w_e and w_du (:mod:`controller_fmu.cost_to_go`), computed once at
+initialization from the model and weights and kept in the state.
 
 The target of ``y(k+1)`` is ``-E*(k+1)`` (``e = -y`` is to reach E*), held over the horizon.
 
@@ -39,8 +55,9 @@ the joint takes mode 2's torque (PID + FF + PPC, whose incremental form continue
 applied torque), clipped to the bounds; ``qp_fallback[i]`` is 1.
 
 State: the state of :mod:`controller_fmu.exo_laws` (in which ``tau(k-1)`` is the applied
-torque), then per joint ``y(k-1)``, ``dy(k-1..k-4)``, ``dtau_fb(k-1..k-4)`` and the warm
-start ``du(k-1..k+M-2)``.
+torque), then per joint ``y(k-1)``, ``dy(k-1..k-4)``, ``dtau_fb(k-1..k-4)``, the warm
+start ``du(k-1..k+M-2)`` and the cost-to-go weight ``w_t P`` (10 x 10, by columns; set at
+initialization, constant after).
 
 ========================  ==============================================  ============
 parameter                 meaning                                         unit
@@ -51,6 +68,7 @@ parameter                 meaning                                         unit
 ``mpc_weight_error``      w_e, weight on the predicted deviation          1/rad^2
 ``mpc_weight_input``      w_u, weight on tau_fb                           1/(N.m)^2
 ``mpc_weight_increment``  w_du, weight on the increment of tau_fb         1/(N.m)^2
+``mpc_weight_terminal``   w_t, weight on the cost-to-go at the end        -
 ``models``                per joint ARX model, y in rad per u in N.m      -
 ========================  ==============================================  ============
 
@@ -74,7 +92,7 @@ from fmu_builder.spec import ParameterCheck
 from fmu_builder.step_rule import SAMPLE_TIME
 from plant_fmu.arx import ArxModel, shift_history
 from plant_fmu.gait_reference import GaitParameters, evaluate
-from plant_fmu.sea_model import sea_inertia
+from plant_fmu.sea_model import sea_hcg
 from plant_fmu.sea_parameters import JOINT_NAMES, TRUE_PLANT, SeaParameters
 
 from .exo_laws import DIAGNOSTICS as EXO_DIAGNOSTICS
@@ -84,8 +102,10 @@ from .exo_laws import initial_state as exo_initial_state
 from .exo_laws import named_parameters
 from .exo_laws import parameter_vector as exo_parameter_vector
 from .nominal_model import TABLE1, NominalModel
+from .cost_to_go import RESIDUAL_TOLERANCE, cost_to_go_function
+from .cost_to_go import state_size as terminal_state_size
 from .mpc_laws import (QP_SOLVER, check_qp_solver, prediction_matrices, qp_result_function, qp_solve_function,
-                       solution_size)
+                       solution_size, terminal_matrices)
 
 #: Order (na = nb) of each joint's ARX model.
 JOINT_ORDER = 5
@@ -95,29 +115,37 @@ DIAGNOSTICS = tuple(EXO_DIAGNOSTICS) + ("qp_fallback", "qp_residual", "qp_violat
 JOINT_TUNING = (("dtau_max", "N.m", "rate bound |tau(k) - tau(k-1)| <= dtau_max per sample, > 0"),
                 ("mpc_weight_error", "", "MPC weight w_e on the predicted deviation q - q_ref, > 0, in 1/rad^2"),
                 ("mpc_weight_input", "", "MPC weight w_u on tau_fb = tau - tau_ff, >= 0, in 1/(N.m)^2"),
-                ("mpc_weight_increment", "", "MPC weight w_du on the increment of tau_fb, >= 0, in 1/(N.m)^2"))
+                ("mpc_weight_increment", "", "MPC weight w_du on the increment of tau_fb, >= 0, in 1/(N.m)^2"),
+                ("mpc_weight_terminal", "", "MPC weight w_t on the joint model's cost-to-go at the horizon's end "
+                 "(1: the infinite-horizon cost of w_e and w_du; 0: none), >= 0"))
+#: Length of a joint's incremental state at the horizon's end (:mod:`controller_fmu.cost_to_go`), the side of its
+#: cost-to-go weight P.
+TERMINAL_SIZE = terminal_state_size(JOINT_ORDER, JOINT_ORDER)
 
 
 def joint_models(nominal: NominalModel = TABLE1, drives: SeaParameters = TRUE_PLANT,
                  posture: np.ndarray | None = None, T: float = SAMPLE_TIME) -> tuple[ArxModel, ...]:
     """Per joint, the ARX model (order 5, 5) of the module docstring: ``q`` (rad) per ``tau_cmd``
-    (N.m), zero-order hold at ``T`` (s), link inertia ``H_ii`` of ``nominal`` at ``posture``
-    (rad; default the mean of one gait cycle); springs, rotors, friction and drive from the
-    catalogue values ``drives`` (the links of ``drives`` are not used)."""
+    (N.m), zero-order hold at ``T`` (s), link inertia ``H_ii`` and gravity stiffness ``dG_i/dq_i`` of
+    ``nominal`` at ``posture`` (rad; default the mean of one gait cycle); springs, rotors, friction
+    and drive from the catalogue values ``drives`` (the links of ``drives`` are not used)."""
     from scipy.signal import cont2discrete, ss2tf  # seconds to import: only when a model is built
 
     if posture is None:
         gait = GaitParameters()
         posture = evaluate(gait, np.arange(0.0, gait.period, T) + gait.ramp_time)[0].mean(axis=0)
-    H = np.asarray(sea_inertia()(np.asarray(posture, dtype=float), nominal.plant_vector())[0])
+    q = ca.SX.sym("q", N)
+    H, _, G = sea_hcg()(q, ca.DM.zeros(N), nominal.plant_vector())
+    terms = ca.Function("joint_terms", [q], [H, ca.jacobian(G, q)])(np.asarray(posture, dtype=float))
+    H, G_q = (np.asarray(term) for term in terms)
     joints, drive = drives.joints, drives.drive
     models = []
     for i in range(N):
-        J, B, K, D = H[i, i], joints.J_m[i] * joints.N[i] ** 2, joints.K[i], joints.D[i]
+        J, k_g, B, K, D = H[i, i], G_q[i, i], joints.J_m[i] * joints.N[i] ** 2, joints.K[i], joints.D[i]
         T_c = drive.T_c
         # States q, dq, theta, dtheta, tau_m.
         A = np.array([[0.0, 1.0, 0.0, 0.0, 0.0],
-                      [-K / J, -(D + joints.b_q[i]) / J, K / J, D / J, 0.0],
+                      [-(K + k_g) / J, -(D + joints.b_q[i]) / J, K / J, D / J, 0.0],
                       [0.0, 0.0, 0.0, 1.0, 0.0],
                       [K / B, D / B, -K / B, -(D + joints.b_m[i]) / B, 1.0 / B],
                       [0.0, 0.0, 0.0, 0.0, -1.0 / T_c]])
@@ -142,17 +170,18 @@ class ExoMpcParameters:
         the QP solver's iteration cap, >= 1; fixed when an FMU is built.
     qp_solver : str
         one of :data:`controller_fmu.mpc_laws.QP_SOLVERS`; fixed when an FMU is built.
-    dtau_max, mpc_weight_error, mpc_weight_input, mpc_weight_increment : tuple of 3 float
+    dtau_max, mpc_weight_error, mpc_weight_input, mpc_weight_increment, mpc_weight_terminal : tuple of 3 float
         :data:`JOINT_TUNING`.
     models : tuple of 3 ArxModel
         The joint models, orders up to 5 (:func:`joint_models` by default).
 
-    Defaults (ASSUMED, tuned on 2 s of Example 3 on the plant with the former torque-source
-    drive, and kept unchanged on the motor-torque plant): N = 40, w_du = 1e-5 at the hip and
-    1e-4 at knee and ankle, dtau_max = 3 N.m per sample (3 kN.m/s).
+    Defaults (ASSUMED): w_du = 1e-5 at the hip and 1e-4 at knee and ankle, dtau_max = 3 N.m
+    per sample (3 kN.m/s), tuned on 2 s of Example 3 with N = 40 and no terminal cost; now
+    N = 10 with the terminal cost at w_t = 1 (the infinite-horizon cost), which tracks at every
+    joint where N = 10 alone did not (docs/mpc.md).
     """
 
-    horizon: int = 40
+    horizon: int = 10
     moves: int = 3
     max_iter: int = 100
     qp_solver: str = QP_SOLVER
@@ -160,6 +189,7 @@ class ExoMpcParameters:
     mpc_weight_error: tuple[float, float, float] = (1.0, 1.0, 1.0)
     mpc_weight_input: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mpc_weight_increment: tuple[float, float, float] = (1e-5, 1e-4, 1e-4)
+    mpc_weight_terminal: tuple[float, float, float] = (1.0, 1.0, 1.0)
     models: tuple[ArxModel, ...] = field(default_factory=joint_models)
 
     def __post_init__(self) -> None:
@@ -217,7 +247,8 @@ def parameter_description(name: str) -> tuple[str, str, float]:
 @functools.cache
 def parameter_check() -> ParameterCheck:
     """The conditions on mode 3's parameters (:func:`parameter_names`), part of the FMU's check, which
-    :class:`ExoMpcParameters` evaluates too."""
+    :class:`ExoMpcParameters` evaluates too: the signs of the tuning, and a cost-to-go that converged
+    wherever it is weighted (the joint's model, w_e and w_du set it)."""
     conditions = []
     for name, _, _ in JOINT_TUNING:
         strict = name in ("dtau_max", "mpc_weight_error")
@@ -225,17 +256,52 @@ def parameter_check() -> ParameterCheck:
             slot = f"{name}[{i}]"
             violated = (lambda P, s=slot: P[s] <= 0) if strict else (lambda P, s=slot: P[s] < 0)
             conditions.append((violated, f"{slot}: expected {name} {'>' if strict else '>='} 0"))
-    return ParameterCheck.of("exo_mpc_check", parameter_names(), conditions)
+    for i, joint in enumerate(JOINT_NAMES):
+        def diverged(P, i=i):
+            _, residual = _cost_to_go(P, i)
+            return ca.logic_and(P[f"mpc_weight_terminal[{i + 1}]"] > 0,
+                                ca.logic_not(residual <= RESIDUAL_TOLERANCE))  # NaN counts as diverged
+        conditions.append((diverged, f"mpc_weight_terminal[{i + 1}]: the cost-to-go of the {joint}'s model "
+                           f"(mpc_{joint}_a, mpc_{joint}_b) under mpc_weight_error[{i + 1}] and "
+                           f"mpc_weight_increment[{i + 1}] did not converge: expected a model whose unstable modes "
+                           f"the torque moves, and w_e b_1^2 + w_du > 0 (or mpc_weight_terminal[{i + 1}] = 0)"))
+    return ParameterCheck.of("exo_mpc_check", parameter_names(), conditions, symbol=ca.MX)
+
+
+def _cost_to_go(P: dict, joint: int) -> tuple:
+    """``(w_t P_joint, residual)`` of one joint, from mode 3's parameters by FMU name (:func:`parameter_names`)."""
+    name = JOINT_NAMES[joint]
+    a = ca.vertcat(*[P[f"mpc_{name}_a[{j}]"] for j in range(1, JOINT_ORDER + 1)])
+    b = ca.vertcat(*[P[f"mpc_{name}_b[{j}]"] for j in range(1, JOINT_ORDER + 1)])
+    weight, residual = cost_to_go_function(JOINT_ORDER, JOINT_ORDER)(
+        a, b, P[f"mpc_weight_error[{joint + 1}]"], P[f"mpc_weight_increment[{joint + 1}]"])
+    return P[f"mpc_weight_terminal[{joint + 1}]"] * weight, residual
+
+
+def _joint_tail_size(moves: int) -> int:
+    """Per joint: y(k-1), 4 dy, 4 dtau_fb, M warm-start values, the cost-to-go weight (TERMINAL_SIZE^2)."""
+    return 2 * JOINT_ORDER - 1 + moves + TERMINAL_SIZE ** 2
 
 
 def mpc_state_size(moves: int) -> int:
-    """The state of modes 0-2, then per joint y(k-1), 4 dy, 4 dtau_fb and M warm-start values."""
-    return STATE_SIZE + N * (2 * JOINT_ORDER - 1 + moves)
+    """The state of modes 0-2, then per joint :func:`_joint_tail_size` values."""
+    return STATE_SIZE + N * _joint_tail_size(moves)
 
 
-def initial_state(params: ExoControllerParameters, moves: int) -> np.ndarray:
-    """At rest before the first sample: that of modes 0-2, no MPC history."""
-    return np.concatenate([exo_initial_state(params), np.zeros(N * (2 * JOINT_ORDER - 1 + moves))])
+@functools.lru_cache(maxsize=None)
+def mpc_initial_function(moves: int) -> ca.Function:
+    """``(p_mpc) -> x0_mpc``: mode 3's part of the state at the end of initialization: no history, and each
+    joint's cost-to-go weight ``w_t P`` (computed here once: it depends on parameters only)."""
+    p_mpc = ca.MX.sym("p_mpc", len(parameter_names()))
+    P = dict(zip(parameter_names(), ca.vertsplit(p_mpc)))
+    tails = [ca.vertcat(ca.DM.zeros(2 * JOINT_ORDER - 1 + moves), ca.vec(_cost_to_go(P, i)[0])) for i in range(N)]
+    return ca.Function("exo_mpc_initial", [p_mpc], [ca.vertcat(*tails)], ["p_mpc"], ["x0_mpc"])
+
+
+def initial_state(params: ExoControllerParameters, mpc: ExoMpcParameters) -> np.ndarray:
+    """At rest before the first sample: that of modes 0-2, no MPC history, the cost-to-go weights."""
+    return np.concatenate([exo_initial_state(params),
+                           np.asarray(mpc_initial_function(mpc.moves)(parameter_vector(mpc))).ravel()])
 
 
 def _block(name: str) -> slice:
@@ -267,21 +333,29 @@ def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list
     u_prev = tau_1 - ff_1
     w_used = ca.if_else(valid, w, ca.DM.zeros(w.numel()))
     q_ref, q = w_used[:N], w_used[INPUT_NAMES.index('q') * N:(INPUT_NAMES.index('q') + 1) * N]
-    per_joint = 2 * JOINT_ORDER - 1 + moves
+    per_joint, n_history = _joint_tail_size(moves), 2 * JOINT_ORDER - 1
     problems, joints = [], []
     for i in range(N):
         tail = x[STATE_SIZE + i * per_joint:STATE_SIZE + (i + 1) * per_joint]
         y_prev, dy_past = tail[0], tail[1:JOINT_ORDER]
-        du_past, warm = tail[JOINT_ORDER:2 * JOINT_ORDER - 1], tail[2 * JOINT_ORDER - 1:]
+        du_past, warm = tail[JOINT_ORDER:n_history], tail[n_history:n_history + moves]
+        terminal_weight = ca.reshape(tail[n_history + moves:], TERMINAL_SIZE, TERMINAL_SIZE)
         y = ca.if_else(valid, q[i] - q_ref[i], y_prev)
         dy = ca.if_else(started, y - y_prev, 0.0)
-        F, G = prediction_matrices(JOINT_ORDER, JOINT_ORDER, horizon)(
-            y, ca.vertcat(dy, dy_past), du_past, a[i * JOINT_ORDER:(i + 1) * JOINT_ORDER],
-            b[i * JOINT_ORDER:(i + 1) * JOINT_ORDER])
+        model = (y, ca.vertcat(dy, dy_past), du_past, a[i * JOINT_ORDER:(i + 1) * JOINT_ORDER],
+                 b[i * JOINT_ORDER:(i + 1) * JOINT_ORDER])
+        F, G = prediction_matrices(JOINT_ORDER, JOINT_ORDER, horizon)(*model)
+        target = -E_star[i]
+        # The cost-to-go of the state at the horizon's end, s_N = F_s + G_s z, as a quadratic in the M moves.
+        F_s, G_s = terminal_matrices(JOINT_ORDER, JOINT_ORDER, horizon)(*model)
+        G_s = G_s[:, :moves]
+        offset = F_s - ca.vertcat(target, ca.DM.zeros(TERMINAL_SIZE - 1))
+        weighted = ca.mtimes(G_s.T, terminal_weight)
         rate, change = tuning["dtau_max"][i], ff[i] - ff_1[i]
-        problems.append([F, G, -E_star[i], u_prev[i], -P["tau_max"][i] - ff[i], P["tau_max"][i] - ff[i], rate,
+        problems.append([F, G, target, u_prev[i], -P["tau_max"][i] - ff[i], P["tau_max"][i] - ff[i], rate,
                          -rate - change, rate - change, tuning["mpc_weight_error"][i],
-                         tuning["mpc_weight_input"][i], tuning["mpc_weight_increment"][i], warm])
+                         tuning["mpc_weight_input"][i], tuning["mpc_weight_increment"][i], warm,
+                         ca.mtimes(weighted, G_s), ca.mtimes(weighted, offset)])
         joints.append({"tail": tail, "y": y, "dy": dy, "dy_past": dy_past, "du_past": du_past, "rate": rate})
     pieces = {"tau_pid": tau_pid, "x_next_pid": x_next_pid, "diag": diag, "valid": valid, "tau_1": tau_1,
               "ff": ff, "u_prev": u_prev, "joints": joints, "P": P}
@@ -330,7 +404,7 @@ def exo_mpc_law_function(horizon: int, moves: int) -> ca.Function:
         du = (taus[-1] - ff[i]) - u_prev[i]
         tail_next = ca.vertcat(joint["y"], shift_history(joint["dy"], joint["dy_past"], JOINT_ORDER - 1),
                                shift_history(du, joint["du_past"], JOINT_ORDER - 1),
-                               ca.if_else(accepted, z, ca.DM.zeros(moves)))
+                               ca.if_else(accepted, z, ca.DM.zeros(moves)), joint["tail"][-TERMINAL_SIZE ** 2:])
         tails.append(ca.if_else(valid, tail_next, joint["tail"]))
     tau = ca.vertcat(*taus)
     # Mode 2's state with the applied torque as tau(k-1): the fallback's incremental form continues from it.
@@ -354,7 +428,7 @@ class ExoMpcController:
                        for i in range(N)]
         self.law = exo_mpc_law_function(mpc.horizon, mpc.moves)
         self.p, self.p_mpc = exo_parameter_vector(params), parameter_vector(mpc)
-        self.state = initial_state(params, mpc.moves)
+        self.state = initial_state(params, mpc)
 
     def step(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau (N.m, 3), diag) of this sample's inputs ``w``; the state advances."""

@@ -184,7 +184,9 @@ def mpc_state_size(na: int, nb: int, moves: int) -> int:
 
 
 def _prediction(na: int, nb: int, horizon: int) -> ca.Function:
-    """``(y, dy window, du past, a, b, z) -> y_hat(k+1..k+N)``, affine in z = du(k..k+N-1)."""
+    """``(y, dy window, du past, a, b, z) -> (y_hat(k+1..k+N), s_N)``, affine in z = du(k..k+N-1); ``s_N`` the
+    state of the incremental prediction at its end, ``[y_hat(k+N), dy(k+N..k+N-na+1), du(k+N-1..k+N-nb+1)]``
+    (the level, not the error: :mod:`controller_fmu.cost_to_go`)."""
     y = ca.SX.sym("y")
     dy_window = ca.SX.sym("dy_window", na)  # dy(k), ..., dy(k-na+1)
     du_past = ca.SX.sym("du_past", nb - 1)  # du(k-1), ..., du(k-nb+1)
@@ -200,16 +202,18 @@ def _prediction(na: int, nb: int, horizon: int) -> ca.Function:
         dys.append(dy_next)
         level = level + dy_next
         y_hat.append(level)
-    return ca.Function("mpc_prediction", [y, dy_window, du_past, a, b, z], [ca.vertcat(*y_hat)])
+    s_N = ca.vertcat(level, *dys[::-1][:na], *dus[::-1][:nb - 1])
+    return ca.Function("mpc_prediction", [y, dy_window, du_past, a, b, z], [ca.vertcat(*y_hat), s_N])
 
 
 #: Inputs of the bounded MPC step (see :func:`qp_problem`), in order.
 QP_INPUTS = ("F", "G", "target", "u_prev", "u_lo", "u_hi", "du_max", "du0_lo", "du0_hi", "w_e", "w_u", "w_du",
-             "warm")
+             "warm", "h_terminal", "g_terminal")
 
 
 def _qp_symbols(horizon: int, moves: int) -> list[ca.MX]:
-    sizes = {"F": (horizon, 1), "G": (horizon, horizon), "warm": (moves, 1)}
+    sizes = {"F": (horizon, 1), "G": (horizon, horizon), "warm": (moves, 1), "h_terminal": (moves, moves),
+             "g_terminal": (moves, 1)}
     return [ca.MX.sym(name, *sizes.get(name, (1, 1))) for name in QP_INPUTS]
 
 
@@ -226,7 +230,8 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     u is held after them, over the rest of the N = ``horizon`` predicted samples. The step
     minimises ``w_e |F + G z - target|^2 + w_u |u_prev + L z|^2 + w_du |z|^2`` over the N
     samples (``G`` given for N increments, ``L`` the running sum: ``u(k+j-1) = u_prev + z_1 +
-    ... + z_j``) subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
+    ... + z_j``) plus a terminal cost ``z' h_terminal z + 2 g_terminal' z`` (the cost-to-go of
+    :mod:`controller_fmu.cost_to_go` at the horizon's end; zero for none) subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
     ``du0_lo <= z_1 <= du0_hi``; ``warm`` is the previous solution (shifted here).
 
     ``qp_problem(*QP_INPUTS) -> (h, g, a, lba, uba, lbx, ubx, x0, d)``: the solver's data in the
@@ -235,12 +240,12 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     if not 1 <= moves <= horizon:
         raise ValueError(f"moves = {moves}: expected 1 <= moves <= horizon = {horizon}")
     symbols = _qp_symbols(horizon, moves)
-    F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm = symbols
+    F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm, h_t, g_t = symbols
     G = G_full[:, :moves]
     L = ca.DM(np.tril(np.ones((horizon, moves))))
     ones = ca.DM.ones(horizon)
-    H = 2 * (w_e * ca.mtimes(G.T, G) + w_u * ca.mtimes(L.T, L) + w_du * ca.DM.eye(moves))
-    g = 2 * (w_e * ca.mtimes(G.T, F - target * ones) + w_u * ca.mtimes(L.T, u_prev * ones))
+    H = 2 * (w_e * ca.mtimes(G.T, G) + w_u * ca.mtimes(L.T, L) + w_du * ca.DM.eye(moves) + h_t)
+    g = 2 * (w_e * ca.mtimes(G.T, F - target * ones) + w_u * ca.mtimes(L.T, u_prev * ones) + g_t)
     # u(k) = u_prev + z_1 is bounded through z_1's own bounds (the intersection of both): a
     # constraint row with the same gradient as a variable bound makes the active set singular.
     # After the M moves u is constant: rows for u(k+1..k+M-1) bound all of it.
@@ -309,7 +314,7 @@ def qp_result_function(horizon: int, moves: int) -> ca.Function:
     """
     symbols = _qp_symbols(horizon, moves)
     s = ca.MX.sym("s", solution_size(moves))
-    F, G_full, target, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, w_e, w_u, w_du, warm = symbols
+    _, _, _, u_prev, u_lo, u_hi, du_max, du0_lo, du0_hi, *_ = symbols
     h, g, a, lba, uba, lbx, ubx, _, d = qp_problem(horizon, moves)(*symbols)
     y_opt, lam_x, lam_a = s[:moves], s[moves:2 * moves], s[2 * moves:]
     z = d * y_opt
@@ -336,12 +341,24 @@ def qp_result_function(horizon: int, moves: int) -> ca.Function:
 @functools.lru_cache(maxsize=None)
 def prediction_matrices(na: int, nb: int, horizon: int) -> ca.Function:
     """``(y, dy window, du past, a, b) -> (F, G)``: ``y_hat(k+1..k+N) = F + G z`` (SX, exact)."""
+    return _affine_in_increments(na, nb, horizon, 0, "mpc_matrices")
+
+
+@functools.lru_cache(maxsize=None)
+def terminal_matrices(na: int, nb: int, horizon: int) -> ca.Function:
+    """``(y, dy window, du past, a, b) -> (F_s, G_s)``: the prediction's state at its end ``s_N = F_s + G_s z``
+    (see :func:`_prediction`; SX, exact)."""
+    return _affine_in_increments(na, nb, horizon, 1, "mpc_terminal_matrices")
+
+
+def _affine_in_increments(na: int, nb: int, horizon: int, output: int, name: str) -> ca.Function:
+    """One output of :func:`_prediction` as ``(offset, Jacobian)`` in z."""
     z = ca.SX.sym("z", horizon)
     y, dy_window, du_past = ca.SX.sym("y"), ca.SX.sym("dy_window", na), ca.SX.sym("du_past", nb - 1)
     a, b = ca.SX.sym("a", na), ca.SX.sym("b", nb)
-    y_hat = _prediction(na, nb, horizon)(y, dy_window, du_past, a, b, z)
-    F = ca.substitute(y_hat, z, ca.DM.zeros(horizon))
-    return ca.Function("mpc_matrices", [y, dy_window, du_past, a, b], [F, ca.jacobian(y_hat, z)])
+    value = _prediction(na, nb, horizon)(y, dy_window, du_past, a, b, z)[output]
+    offset = ca.substitute(value, z, ca.DM.zeros(horizon))
+    return ca.Function(name, [y, dy_window, du_past, a, b], [offset, ca.jacobian(value, z)])
 
 
 def _qp_inputs(na: int, nb: int, horizon: int, x: ca.MX, w: ca.MX, p: ca.MX) -> tuple[list, dict]:
@@ -363,7 +380,9 @@ def _qp_inputs(na: int, nb: int, horizon: int, x: ca.MX, w: ca.MX, p: ca.MX) -> 
     dy = ca.if_else(started, y_used - y_prev, 0.0)
     target = ca.if_else(valid, w[2], y_used) - use_ppc * E_star
     F, G = prediction_matrices(na, nb, horizon)(y_used, ca.vertcat(dy, dy_past), du_past, a, b)
-    inputs = [F, G, target, u_prev, -u_max, u_max, du_max, -du_max, du_max, w_e, w_u, w_du, warm]
+    n_z = warm.numel()  # no terminal cost: the SISO plants' horizons see their dynamics whole
+    inputs = [F, G, target, u_prev, -u_max, u_max, du_max, -du_max, du_max, w_e, w_u, w_du, warm,
+              ca.DM.zeros(n_z, n_z), ca.DM.zeros(n_z)]
     pieces = {"u_fallback": u_fallback, "x_next_siso": x_next_siso, "diag": diag, "valid": valid,
               "u_prev": u_prev, "du_max": du_max, "u_max": u_max, "du_history": du_history, "y_used": y_used,
               "warm": warm}

@@ -150,10 +150,12 @@ class ParameterCheck:
         _check_signature(self.function, [len(self.names)], [len(self.messages)], "parameter check")
 
     @classmethod
-    def of(cls, name: str, names: Sequence[str], conditions: Sequence[tuple[Callable, str]]) -> "ParameterCheck":
+    def of(cls, name: str, names: Sequence[str], conditions: Sequence[tuple[Callable, str]],
+           symbol: type = ca.SX) -> "ParameterCheck":
         """The check of ``conditions``, each ``(violated(P), message)``: ``violated`` takes the parameters by
-        name (CasADi SX) and is nonzero when the condition fails."""
-        p = ca.SX.sym("p", len(names))
+        name (CasADi ``symbol``: SX, or MX for a condition that calls a function with a loop) and is nonzero
+        when the condition fails."""
+        p = symbol.sym("p", len(names))
         P = dict(zip(names, ca.vertsplit(p)))
         violated = [condition(P) for condition, _ in conditions]
         return cls(ca.Function(name, [p], [ca.vertcat(*violated)]), tuple(message for _, message in conditions),

@@ -93,7 +93,8 @@ def test_a_reported_solution_off_its_active_set_is_refused():
     horizon, moves = 5, 3
     F = np.linspace(0.1, 0.5, horizon)
     G = np.tril(np.ones((horizon, horizon)))
-    inputs = [F, G, 1.0, 0.0, -10.0, 10.0, 0.5, -0.5, 0.5, 1.0, 0.0, 1e-3, np.zeros(moves)]
+    inputs = [F, G, 1.0, 0.0, -10.0, 10.0, 0.5, -0.5, 0.5, 1.0, 0.0, 1e-3, np.zeros(moves),
+              np.zeros((moves, moves)), np.zeros(moves)]
     h, g, *_ = (np.asarray(v) for v in qp_problem(horizon, moves)(*inputs))
     y = np.zeros(moves)  # interior: every bound is 0.5 away
     s = np.concatenate([y, -(h @ y + g.ravel()), np.zeros(moves - 1)])

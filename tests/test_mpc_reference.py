@@ -19,6 +19,7 @@ from controller_fmu.controller import MpcController
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.siso_laws import Law
 from orchestration.paper.examples import EXAMPLE2_NOMINAL, PLANT, law_parameters
+from reference_cost_to_go import riccati_cost_to_go, terminal_state
 from reference_funnel import desired_next_error, siso_desired_next_error
 from test_siso_laws import numpy_law
 
@@ -81,7 +82,8 @@ def reference_qp(A, b, C, d):
     raise AssertionError("reference QP: no active set satisfies the KKT conditions")
 
 
-def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo, u_hi, du_lo, du_hi, du_max):
+def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo, u_hi, du_lo, du_hi, du_max,
+                       terminal_weight=None):
     """The MPC's first move du(k) by the reference, and the active rows.
 
     ``y_past = [y(k), y(k-1), ...]``, ``u_past = [u(k-1), u(k-2), ...]`` (zeros before the start).
@@ -91,6 +93,8 @@ def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo
     ``u(k+i) = u(k-1) + du(k) + ... + du(k+i)``, du = 0 after the first M.
     Bounds: ``u_lo <= u(k+j) <= u_hi`` (j = 0..M-1; u is held after), ``du_lo <= du(k) <= du_hi``,
     ``|du(k+i)| <= du_max`` for i >= 1.
+    ``terminal_weight`` (mode 3): P of the terminal cost ``s_N' P s_N``, s_N the incremental state at k+N
+    (tests/reference_cost_to_go.py), taken from the same positional prediction; rows ``sqrt(P) s_N``.
     """
     a, b = np.array(model.a), np.array(model.b)
     na, nb = len(a), len(b)
@@ -107,13 +111,18 @@ def mpc_reference_step(model, y_past, u_past, target, N, M, w_e, w_u, w_du, u_lo
                 + sum(b[l - 1] * us[nb + j - l] for l in range(1, nb + 1)) + zeta
             ys.append(y_next)
             out.append(y_next)
-        return np.array(out)
+        return np.array(out), terminal_state(ys, us, target, na, nb)
 
-    F = predict(np.zeros(M))
-    G = np.column_stack([predict(e) - F for e in np.eye(M)])  # the prediction is affine in z
+    F, F_s = predict(np.zeros(M))
+    G = np.column_stack([predict(e)[0] - F for e in np.eye(M)])  # the prediction is affine in z
+    G_s = np.column_stack([predict(e)[1] - F_s for e in np.eye(M)])
     L = np.tril(np.ones((N, M)))
-    A = np.vstack([np.sqrt(w_e) * G, np.sqrt(w_u) * L, np.sqrt(w_du) * np.eye(M)])
-    rhs = np.concatenate([np.sqrt(w_e) * (target - F), -np.sqrt(w_u) * u_past[0] * np.ones(N), np.zeros(M)])
+    # P = V diag(lambda) V': rows diag(sqrt(lambda)) V' s_N (P is semidefinite to rounding: negative ones are 0).
+    lam, V = np.linalg.eigh(np.zeros((len(F_s), len(F_s))) if terminal_weight is None else terminal_weight)
+    root = np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
+    A = np.vstack([np.sqrt(w_e) * G, np.sqrt(w_u) * L, np.sqrt(w_du) * np.eye(M), root @ G_s])
+    rhs = np.concatenate([np.sqrt(w_e) * (target - F), -np.sqrt(w_u) * u_past[0] * np.ones(N), np.zeros(M),
+                          -root @ F_s])
     Lm = np.tril(np.ones((M, M)))
     du_hi_v = np.concatenate([[du_hi], np.full(M - 1, du_max)])
     du_lo_v = np.concatenate([[du_lo], np.full(M - 1, -du_max)])
@@ -267,22 +276,29 @@ def test_fallback_is_eq24_increment_clipped_to_both_bounds(nominal, u_max, max_i
 def joint_state_space(i, T):
     """The joint model of exo_mpc's docstring, continuous: states q, dq, theta, dtheta, tau_m; input tau_cmd;
     output q. Link inertia H_ii of Table 1 at the gait's mean posture (from the plant model's H, itself checked
-    against hand-derived geometry in test_sea_reference.py), drive values of the true plant."""
+    against hand-derived geometry in test_sea_reference.py), gravity stiffness dG_i/dq_i there by central
+    differences of the plant model's G, drive values of the true plant."""
     from controller_fmu.nominal_model import TABLE1
     from plant_fmu.gait_reference import GaitParameters, evaluate
-    from plant_fmu.sea_model import sea_inertia
+    from plant_fmu.sea_model import sea_hcg, sea_inertia
     from plant_fmu.sea_parameters import TRUE_PLANT
 
     gait = GaitParameters()
     posture = evaluate(gait, np.arange(0.0, gait.period, T) + gait.ramp_time)[0].mean(axis=0)
     J = float(np.asarray(sea_inertia()(posture, TABLE1.plant_vector())[0])[i, i])
+    h, step = 1e-5, np.eye(3)[i]
+
+    def gravity(q):
+        return float(np.asarray(sea_hcg()(q, np.zeros(3), TABLE1.plant_vector())[2]).ravel()[i])
+
+    k_g = (gravity(posture + h * step) - gravity(posture - h * step)) / (2 * h)
     jp, T_c = TRUE_PLANT.joints, TRUE_PLANT.drive.T_c
     B, K, D, b_q, b_m = jp.J_m[i] * jp.N[i] ** 2, jp.K[i], jp.D[i], jp.b_q[i], jp.b_m[i]
-    # Rows: dq; J ddq = K (theta - q) + D (dtheta - dq) - b_q dq; dtheta;
+    # Rows: dq; J ddq = K (theta - q) + D (dtheta - dq) - b_q dq - k_g q; dtheta;
     # B ddtheta = tau_m - K (theta - q) - D (dtheta - dq) - b_m dtheta; T_c dtau_m = tau_cmd - tau_m.
     A = np.zeros((5, 5))
     A[0, 1] = A[2, 3] = 1.0
-    A[1] = [-K / J, -(D + b_q) / J, K / J, D / J, 0.0]
+    A[1] = [-(K + k_g) / J, -(D + b_q) / J, K / J, D / J, 0.0]
     A[3] = [K / B, D / B, -K / B, -(D + b_m) / B, 1.0 / B]
     A[4, 4] = -1.0 / T_c
     b = np.zeros(5)
@@ -357,6 +373,9 @@ def exo_mode3_against_reference(mpc, steps):
     p_plant = leg_at_the_gait_start()
     x_plant = np.asarray(sea_initial_state()(p_plant)).ravel()
     tau_max, rate = np.array(params.tau_max), np.array(mpc.dtau_max)
+    terminal = [mpc.mpc_weight_terminal[i] * riccati_cost_to_go(np.array(m.a), np.array(m.b), mpc.mpc_weight_error[i],
+                                                                mpc.mpc_weight_increment[i])
+                for i, m in enumerate(mpc.models)]
     taus, mpc_ref, mode2, fallback, actives = (np.zeros((steps, 3)) for _ in range(5))
     ys, us, ffs, eps = (np.zeros((steps, 3)) for _ in range(4))
     for k, reference in enumerate(gait_rows(steps)):
@@ -382,7 +401,7 @@ def exo_mode3_against_reference(mpc, steps):
             du, active = mpc_reference_step(model, y_past, np.array(u_hist), -E_star[i], mpc.horizon, mpc.moves,
                                             mpc.mpc_weight_error[i], mpc.mpc_weight_input[i],
                                             mpc.mpc_weight_increment[i], -tau_max[i] - ff[i], tau_max[i] - ff[i],
-                                            -rate[i] - change, rate[i] - change, rate[i])
+                                            -rate[i] - change, rate[i] - change, rate[i], terminal[i])
             mpc_ref[k, i] = np.clip(ff[i] + u_hist[0] + du, low[i], high[i])
             actives[k, i] = bool(active)
         # Mode 2 (Kd = 0, unit-gain PPC): the accumulated part tau(k-1) - tau_ff(k-1) (tau_0 at the start).
@@ -399,10 +418,10 @@ def exo_mode3_against_reference(mpc, steps):
 def exo_mpc_small(exo_models):
     from controller_fmu.exo_mpc import ExoMpcParameters
 
-    # The shipped N = 40, M = 3; a small w_u makes the input weight count; dtau_max = 0.2 N.m per sample
-    # makes the rate bound act while the torque builds up.
-    return ExoMpcParameters(horizon=40, moves=3, dtau_max=(0.2, 0.2, 0.2), mpc_weight_input=(1e-5, 1e-5, 1e-5),
-                            models=exo_models)
+    # The shipped N = 10, M = 3 and terminal cost (weighted unequally); a small w_u makes the input weight count;
+    # dtau_max = 0.2 N.m per sample makes the rate bound act while the torque builds up.
+    return ExoMpcParameters(horizon=10, moves=3, dtau_max=(0.2, 0.2, 0.2), mpc_weight_input=(1e-5, 1e-5, 1e-5),
+                            mpc_weight_terminal=(1.0, 0.5, 2.0), models=exo_models)
 
 
 def test_exo_mode3_torque_is_the_per_joint_mpc_reference(exo_mpc_small):

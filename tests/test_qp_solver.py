@@ -31,7 +31,7 @@ def _square_wave(seconds: float) -> np.ndarray:
 def _corpus(closed_loop_seconds: float, random_count: int) -> list[qp_corpus.Qp]:
     """Example 2's MPC-PPC runs of the report (N = 5, 10; its step), the bench's square wave with |u| <= 0.3 and
     |du| <= 0.05 (N = 10, 20), the joints' QPs of Example 3's mode 3 (the shipped scenario's MPC, along the gait),
-    and random QPs of the MPC FMU's shape (N = 10, M = 3) and of the exoskeleton's (N = 40, M = 3)."""
+    and random QPs of the shapes N = 10 (the FMUs') and N = 40, M = 3, two thirds with a terminal cost."""
     qps = qp_corpus.exo_closed_loop_qps(closed_loop_seconds)
     for mpc in MPC_RUNS:
         qps += qp_corpus.closed_loop_qps(mpc, step_reference(), u_max=math.inf)

@@ -415,7 +415,8 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
     maximum over ``seconds`` (s) of Example 3 (10 s unless told).
 
     The inputs are those of the monolithic Example 3 run with Table 2 and the default MPC
-    (N = 40), replayed sample by sample into each horizon's C: the same gait and leg states."""
+    (N = 10 with its terminal cost), replayed sample by sample into each horizon's C: the same gait
+    and leg states."""
     params = ExoControllerParameters(mode=ExoMode.MPC_FF_PPC)
     run = simulate_exo(params, seconds)
     q_ref_next, dq_ref_next, ddq_ref_next = evaluate(GaitParameters(), run.t + params.T)
@@ -424,16 +425,19 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
     lines = [f"PPCExoController mode 3 (MPC + FF + PPC, three joints), generated C alone, per control step "
              f"(solve, outputs, update) over {len(inputs) * params.T:g} s of Example 3 (Table 2; the inputs "
              f"of the N = {tuning.horizon} run), M = {tuning.moves}, each solver capped at {tuning.max_iter} "
-             f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above; columns as "
-             "above",
-             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} {'max_iter':>9s} "
-             f"{'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
+             f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above; qp_fallbacks "
+             "(all joints) in the closed loop of that N and solver; columns as above",
+             f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
+             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
     for horizon in horizons:
         for solver in QP_SOLVERS:
-            spec = exo_fmu_spec(mpc=dataclasses.replace(tuning, horizon=horizon, qp_solver=solver))
-            timing = time_spec_in_c(spec, exo_fmu_parameters(params), inputs, builds, steps)
+            mpc = dataclasses.replace(tuning, horizon=horizon, qp_solver=solver)
+            timing = time_spec_in_c(exo_fmu_spec(mpc=mpc), exo_fmu_parameters(params), inputs, builds, steps)
+            # In the closed loop of this N and solver (Python, the same law), not the replayed inputs.
+            fallbacks = int(simulate_exo(params, seconds, mpc=mpc)["qp_fallback"].sum())
             lines.append(f"{horizon:<10d} {solver:7s} {timing.median:10.3f} {timing.p999:10.3f} "
-                         f"{timing.maximum:10.3f} {'n/a' if timing.iterations is None else timing.iterations:>9} "
+                         f"{timing.maximum:10.3f} {fallbacks:13d} "
+                         f"{'n/a' if timing.iterations is None else timing.iterations:>9} "
                          f"{_worst_case_cells(timing, tuning.max_iter)}")
     return lines
 

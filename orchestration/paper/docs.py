@@ -24,7 +24,7 @@ BLOCK = re.compile(r"(<!-- generated: (?P<name>[A-Za-z0-9_.]+) -->\n)(?P<body>.*
 
 #: The blocks ``ppc-cosim paper`` fills: tables of its results folder, by file name.
 PAPER_BLOCKS = ("claims.md", "metrics.md", "eq29_readings.md", "example3.md", "example3_variants.md",
-                "stability.md", "mpc.md", "plant.md", "jacobi.md", "siso_controller.md", "exo_controller.md",
+                "stability.md", "mpc.md", "mpc_mode3.md", "plant.md", "jacobi.md", "siso_controller.md", "exo_controller.md",
                 "siso_controller_delayed.md", "exo_controller_delayed.md")
 #: The block ``ppc-cosim bench`` fills.
 BENCH_BLOCK = "bench"

@@ -24,6 +24,7 @@ from controller_fmu.exo_laws import (DIAGNOSTICS, ExoControllerParameters, ExoMo
                                      initial_state, parameter_vector)
 from controller_fmu.exo_fmu import DELAYED_MODEL
 from controller_fmu.exo_mpc import ExoMpcController, ExoMpcParameters
+from controller_fmu.exo_mpc import diagnostic as mpc_diagnostic
 from fmu_builder import SAMPLE_TIME
 from plant_fmu.gait_reference import GaitParameters, evaluate
 from plant_fmu.sea_model import sea_initial_state, sea_step
@@ -50,7 +51,8 @@ class ExoRun:
     t : numpy.ndarray
         Sample times k T (s), shape (n,).
     signals : dict of str to numpy.ndarray
-        The :data:`RECORDED` signals, each (n, 3).
+        The :data:`RECORDED` signals, each (n, 3); in mode 3 also ``qp_fallback`` (1 where a joint's QP
+        solution was rejected).
     diverged_at : float or None
         Time (s) at which the run left the divergence limit and stopped, or None.
     """
@@ -92,7 +94,7 @@ def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
     step = sea_step()
     slots = {name: DIAGNOSTICS.index(name) * N for name in ("e", "rho", "bound_upper", "bound_lower",
                                                              "tau_ff", "outside_funnel")}
-    rows = {name: [] for name in RECORDED}
+    rows = {name: [] for name in RECORDED + (("qp_fallback",) if params.mode == ExoMode.MPC_FF_PPC else ())}
     diverged_at = None
     in_flight = [np.asarray(params.tau_0, dtype=float)] * transport_delay
     for k in range(n):
@@ -108,6 +110,8 @@ def simulate_exo(params: ExoControllerParameters, duration: float = DURATION,
         rows["tau"].append(tau)
         for name, start in slots.items():
             rows[name].append(diag[start:start + N])
+        if "qp_fallback" in rows:
+            rows["qp_fallback"].append(mpc_diagnostic(diag, "qp_fallback"))
         in_flight.append(tau)
         x_leg = np.asarray(step(x_leg, in_flight.pop(0), p_leg)).ravel()
     count = len(rows["q"])

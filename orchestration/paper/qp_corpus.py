@@ -15,6 +15,7 @@ violation of a bound or a row, both in the scaled variables.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import casadi as ca
@@ -122,8 +123,36 @@ def random_qp_inputs(count: int, horizon: int, moves: int, seed: int = 0) -> lis
             w_du = 1e-3  # keep the QP strictly convex and its Hessian well conditioned
         spread = du_max if du_max < 1e20 else 1.0
         inputs.append([rng.normal(0.0, 1.0, horizon), G, rng.normal(), rng.uniform(-u_max, u_max), -u_max, u_max,
-                       du_max, -du_max, du_max, 1.0, w_u, w_du, rng.uniform(-spread, spread, moves)])
+                       du_max, -du_max, du_max, 1.0, w_u, w_du, rng.uniform(-spread, spread, moves),
+                       *_random_terminal(rng, horizon, moves)])
     return inputs
+
+
+def _random_terminal(rng: np.random.Generator, horizon: int, moves: int) -> tuple[np.ndarray, np.ndarray]:
+    """A terminal cost ``(h_terminal, g_terminal)`` as mode 3 forms it, ``G_s' w_t P G_s`` and ``G_s' w_t P s``: a
+    joint's model and cost-to-go (w_du and w_t drawn around the shipped ones), a random end state ``s`` of the
+    sizes the gait meets; none in a third."""
+    if rng.uniform() < 1 / 3:
+        return np.zeros((moves, moves)), np.zeros(moves)
+    joint, w_du, w_t = rng.integers(3), rng.choice([1e-5, 1e-4, 1e-3]), rng.choice([0.1, 1.0, 10.0])
+    P, G_s = _joint_terminal(int(joint), float(w_du), horizon)
+    G_s = G_s[:, :moves]
+    s = rng.normal(0.0, 1.0, len(P)) * np.r_[1e-2, np.full(5, 1e-4), np.full(4, 1.0)]
+    return w_t * G_s.T @ P @ G_s, w_t * G_s.T @ P @ s
+
+
+@functools.lru_cache(maxsize=None)
+def _joint_terminal(joint: int, w_du: float, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(P, G_s) of one joint of the shipped MPC (w_e = 1): its cost-to-go and the end state's map in the N moves."""
+    from controller_fmu import exo_mpc
+    from controller_fmu.cost_to_go import cost_to_go_function
+    from controller_fmu.mpc_laws import terminal_matrices
+
+    model, order = exo_mpc.default_mpc().models[joint], exo_mpc.JOINT_ORDER
+    P = np.asarray(cost_to_go_function(order, order)(model.a, model.b, 1.0, w_du)[0])
+    G_s = np.asarray(terminal_matrices(order, order, horizon)(0.0, np.zeros(order), np.zeros(order - 1), model.a,
+                                                                  model.b)[1])
+    return P, G_s
 
 
 def objective(qp: Qp, x: np.ndarray) -> float:

@@ -161,6 +161,9 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus"), docs_dir: Path | None
     (out_dir / "eq29_readings.md").write_text(eq29_readings_table(), encoding="utf-8")
     (out_dir / "stability.md").write_text(exo_stability_table(), encoding="utf-8")
     (out_dir / "mpc.md").write_text(mpc_comparison_table(fmu_dir), encoding="utf-8")
+    (out_dir / "mpc_mode3.md").write_text(
+        "Mode 3 by horizon N and terminal weight w_t (M = 3, Table 2 and the shipped tuning otherwise; monolithic "
+        "loops, 10 s of gait on the true plant).\n\n" + mode3_horizon_table(), encoding="utf-8")
     (out_dir / "jacobi.md").write_text(jacobi_table(fmu_dir, out_dir / "jacobi"), encoding="utf-8")
     (out_dir / "plant.md").write_text(parameter_table(sea_fmu_spec()), encoding="utf-8")
     for name, spec in (("siso_controller.md", siso_fmu_spec()), ("exo_controller.md", exo_fmu_spec()),
@@ -316,6 +319,35 @@ def example3_variants_table() -> str:
         inside = ", ".join(f"{100 * m['inside_fraction']:.4g}" for m in metrics)
         diverged = "" if run.diverged_at is None else f"{run.diverged_at:.3f}"
         lines.append(f"| {label} | {rms} | {inside} | {diverged} |")
+    return "\n".join(lines) + "\n"
+
+
+#: Mode 3's horizon and terminal cost, (N, w_t at every joint): the shipped one (N = 10 with the cost-to-go),
+#: the same horizon without it, and the former default (N = 40 without it).
+MODE3_HORIZONS = ((10, 1.0), (10, 0.0), (5, 1.0), (20, 1.0), (40, 0.0), (40, 1.0))
+
+
+def mode3_horizon_table() -> str:
+    """Markdown: mode 3 (Table 2, the shipped MPC otherwise) at each of :data:`MODE3_HORIZONS`, 10 s on the true
+    plant (monolithic loops), per joint the RMS error, the largest error, the share inside the funnel and the
+    samples whose QP solution was rejected."""
+    import dataclasses
+
+    from controller_fmu.exo_mpc import default_mpc
+
+    lines = ["| N | terminal weight w_t | RMS error hip, knee, ankle (deg) | max error (deg) | inside the funnel "
+             "(%) | QP fallbacks | diverged at (s) |", "|---|---|---|---|---|---|---|"]
+    params = ExoControllerParameters(mode=ExoMode.MPC_FF_PPC)
+    for horizon, weight in MODE3_HORIZONS:
+        mpc = dataclasses.replace(default_mpc(), horizon=horizon, mpc_weight_terminal=(weight,) * 3)
+        run = simulate_exo(params, mpc=mpc)
+        metrics = exo_metrics(run, params.T)
+        shipped = " (shipped)" if mpc == default_mpc() else ""
+        diverged = "" if run.diverged_at is None else f"{run.diverged_at:.3f}"
+        rms, worst = (", ".join(f"{m[name]:.3g}" for m in metrics) for name in ("RMS_e", "max_abs_e"))
+        inside = ", ".join(f"{100 * m['inside_fraction']:.4g}" for m in metrics)
+        fallbacks = ", ".join(str(int(v)) for v in run["qp_fallback"].sum(axis=0))
+        lines.append(f"| {horizon}{shipped} | {weight:g} | {rms} | {worst} | {inside} | {fallbacks} | {diverged} |")
     return "\n".join(lines) + "\n"
 
 
