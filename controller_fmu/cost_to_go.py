@@ -87,9 +87,9 @@ def _stage_cost(A, B, w_e, w_du) -> tuple:
 
 
 @functools.lru_cache(maxsize=None)
-def _riccati_step(na: int, nb: int) -> ca.Function:
-    """``[P_k, a, b, w_e, w_du] -> [P_k+1, a, b, w_e, w_du]``: one step of the Riccati recursion, the cost of one
-    more sample (the model and weights carried along, so that a fold of it needs no other input)."""
+def _riccati_map(na: int, nb: int) -> ca.Function:
+    """``(a, b, w_e, w_du, P) -> Q + A'PA - (A'PB + S)(R + B'PB)^-1(B'PA + S')``: the cost of one more sample
+    before a cost-to-go P; the DARE is its fixed point."""
     a, b = ca.SX.sym("a", na), ca.SX.sym("b", nb)
     w_e, w_du = ca.SX.sym("w_e"), ca.SX.sym("w_du")
     n = state_size(na, nb)
@@ -97,10 +97,20 @@ def _riccati_step(na: int, nb: int) -> ca.Function:
     A, B = incremental_system(a, b)
     Q, S, R = _stage_cost(A, B, w_e, w_du)
     K = ca.mtimes(A.T, ca.mtimes(P, B)) + S
-    P_next = Q + ca.mtimes([A.T, P, A]) - ca.mtimes(K, K.T) / (R + ca.mtimes([B.T, P, B]))
+    return ca.Function("riccati_map", [a, b, w_e, w_du, P],
+                       [Q + ca.mtimes([A.T, P, A]) - ca.mtimes(K, K.T) / (R + ca.mtimes([B.T, P, B]))])
+
+
+@functools.lru_cache(maxsize=None)
+def _riccati_step(na: int, nb: int) -> ca.Function:
+    """``[P_k, a, b, w_e, w_du] -> [P_k+1, a, b, w_e, w_du]``: one step of the Riccati recursion (the model and
+    weights carried along, so that a fold of it needs no other input)."""
+    n = state_size(na, nb)
+    x = ca.SX.sym("x", n * n + na + nb + 2)
+    a, b, w_e, w_du = x[n * n:n * n + na], x[n * n + na:n * n + na + nb], x[-2], x[-1]
+    P_next = _riccati_map(na, nb)(a, b, w_e, w_du, ca.reshape(x[:n * n], n, n))
     # Symmetrised: rounding would otherwise let P drift from its transpose.
-    data = ca.vertcat(a, b, w_e, w_du)
-    return ca.Function("riccati_step", [ca.vertcat(ca.vec(P), data)], [ca.vertcat(ca.vec((P_next + P_next.T) / 2), data)])
+    return ca.Function("riccati_step", [x], [ca.vertcat(ca.vec((P_next + P_next.T) / 2), x[n * n:])])
 
 
 @functools.lru_cache(maxsize=None)
@@ -119,14 +129,10 @@ def cost_to_go_function(na: int, nb: int) -> ca.Function:
 
 @functools.lru_cache(maxsize=None)
 def _residual(na: int, nb: int) -> ca.Function:
-    """The DARE with cross term at P, ``Q + A'PA - (A'PB + S)(R + B'PB)^-1(B'PA + S') - P``, relative."""
+    """The DARE's residual at P, :func:`_riccati_map` minus P, largest entry relative to 1 + max|P|."""
     a, b = ca.SX.sym("a", na), ca.SX.sym("b", nb)
     w_e, w_du = ca.SX.sym("w_e"), ca.SX.sym("w_du")
     n = state_size(na, nb)
     P = ca.SX.sym("P", n, n)
-    A, B = incremental_system(a, b)
-    Q, S, R = _stage_cost(A, B, w_e, w_du)
-    K = ca.mtimes(A.T, ca.mtimes(P, B)) + S
-    rhs = Q + ca.mtimes([A.T, P, A]) - ca.mtimes(K, K.T) / (R + ca.mtimes([B.T, P, B]))
-    relative = ca.mmax(ca.fabs(rhs - P)) / (1 + ca.mmax(ca.fabs(P)))
+    relative = ca.mmax(ca.fabs(_riccati_map(na, nb)(a, b, w_e, w_du, P) - P)) / (1 + ca.mmax(ca.fabs(P)))
     return ca.Function("dare_residual", [a, b, w_e, w_du, P], [relative])
