@@ -284,7 +284,8 @@ def solver_options(solver: str, max_iter: int) -> dict:
 @functools.lru_cache(maxsize=None)
 def qp_solve_function(horizon: int, moves: int, max_iter: int, solver: str = QP_SOLVER) -> ca.Function:
     """``qp_solve(*QP_INPUTS) -> s``: ``solver`` (:data:`QP_SOLVERS`) on :func:`qp_problem`, capped at
-    ``max_iter`` iterations; ``s`` the raw solution (:func:`solution_size`) in the scaled variables.
+    ``max_iter`` iterations; ``s`` the solution (:func:`solution_size`) in the scaled variables, its point
+    taken :func:`onto_bounds`.
 
     A reported success is not trusted: :func:`qp_result_function` judges ``s`` itself. When the solver
     does not report success (iteration cap, infeasible data), the generated C returns an error code before
@@ -299,7 +300,16 @@ def qp_solve_function(horizon: int, moves: int, max_iter: int, solver: str = QP_
                   solver_options(solver, max_iter))
     solution = qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
     return ca.Function(f"mpc_qp_solve_N{horizon}_M{moves}", symbols,
-                       [ca.vertcat(solution["x"], solution["lam_x"], solution["lam_a"])], list(QP_INPUTS), ["s"])
+                       [ca.vertcat(onto_bounds(solution["x"], lbx, ubx), solution["lam_x"], solution["lam_a"])],
+                       list(QP_INPUTS), ["s"])
+
+
+def onto_bounds(x, lower, upper):
+    """``x`` moved onto its simple bounds where it lies past them; NaN stays NaN (for the acceptance test to see).
+
+    An active-set solver meets an active bound only to the rounding of its KKT solve: up to 3e-8 past it (scaled)
+    on QPs whose gradient is large against their Hessian, as the exoskeleton's terminal cost makes them."""
+    return ca.if_else(x < lower, lower, ca.if_else(x > upper, upper, x))
 
 
 @functools.lru_cache(maxsize=None)

@@ -49,6 +49,7 @@ TARGETS: dict[str, tuple[str, ...]] = {
     "controller_fmu/mpc_laws.py": ("tests/test_mpc_laws.py", "tests/test_mpc_reference.py"),
     "controller_fmu/exo_laws.py": ("tests/test_exo_controller.py",),
     "controller_fmu/exo_mpc.py": ("tests/test_mpc_reference.py", "tests/test_exo_controller.py"),
+    "controller_fmu/cost_to_go.py": ("tests/test_cost_to_go.py",),
     "plant_fmu/arx.py": ("tests/test_siso_laws.py", "tests/test_mpc_laws.py", "tests/test_bad_input.py"),
     "plant_fmu/sea_model.py": ("tests/test_sea_model.py", "tests/test_sea_reference.py"),
     "orchestration/master.py": ("tests/test_orchestration.py", "tests/test_engine_api.py"),

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from controller_fmu.controller import MpcController
-from controller_fmu.mpc_laws import NO_LIMIT, MpcParameters, _qp_inputs, _symbols, qp_problem
+from controller_fmu.mpc_laws import NO_LIMIT, MpcParameters, _qp_inputs, _symbols, onto_bounds, qp_problem
 from plant_fmu.arx import ArxPlant
 
 from .closed_loop import simulate_siso
@@ -130,14 +130,17 @@ def random_qp_inputs(count: int, horizon: int, moves: int, seed: int = 0) -> lis
 
 def _random_terminal(rng: np.random.Generator, horizon: int, moves: int) -> tuple[np.ndarray, np.ndarray]:
     """A terminal cost ``(h_terminal, g_terminal)`` as mode 3 forms it, ``G_s' w_t P G_s`` and ``G_s' w_t P s``: a
-    joint's model and cost-to-go (w_du and w_t drawn around the shipped ones), a random end state ``s`` of the
-    sizes the gait meets; none in a third."""
+    joint's model and cost-to-go (w_du and w_t drawn around the shipped ones) and a random end state ``s`` like
+    those of the shipped closed loop, twice their sizes: an error (RMS 1.2e-3 rad there), the increments of a
+    smooth motion (a velocity of RMS 1e-4 rad per sample, an acceleration of 1e-5), no past increments (beyond
+    the M moves they are decisions, held at 0); none in a third."""
     if rng.uniform() < 1 / 3:
         return np.zeros((moves, moves)), np.zeros(moves)
     joint, w_du, w_t = rng.integers(3), rng.choice([1e-5, 1e-4, 1e-3]), rng.choice([0.1, 1.0, 10.0])
     P, G_s = _joint_terminal(int(joint), float(w_du), horizon)
     G_s = G_s[:, :moves]
-    s = rng.normal(0.0, 1.0, len(P)) * np.r_[1e-2, np.full(5, 1e-4), np.full(4, 1.0)]
+    velocity, acceleration = rng.normal(0.0, 2e-4), rng.normal(0.0, 2e-5)
+    s = np.r_[rng.normal(0.0, 2.4e-3), velocity + acceleration * np.arange(5), np.zeros(4)]
     return w_t * G_s.T @ P @ G_s, w_t * G_s.T @ P @ s
 
 
@@ -176,7 +179,8 @@ def judge(qp: Qp, x: np.ndarray | None, reference: np.ndarray) -> tuple[float, f
 
 
 def solve_with_casadi(qps: list[Qp], plugin: str, options: dict) -> list[tuple[np.ndarray, bool]]:
-    """Each QP solved by CasADi's conic ``plugin`` (one solver per shape): (x, reported success)."""
+    """Each QP solved by CasADi's conic ``plugin`` (one solver per shape): (x, reported success), x taken onto its
+    simple bounds as the law takes it (:func:`~controller_fmu.mpc_laws.onto_bounds`)."""
     solvers = {}
     out = []
     for qp in qps:
@@ -186,7 +190,8 @@ def solve_with_casadi(qps: list[Qp], plugin: str, options: dict) -> list[tuple[n
             solvers[key] = ca.conic("qp", plugin, sparsity, options)
         solver = solvers[key]
         result = solver(h=qp.h, g=qp.g, a=qp.a, lba=qp.lba, uba=qp.uba, lbx=qp.lbx, ubx=qp.ubx, x0=qp.x0)
-        out.append((np.array(result["x"]).ravel(), bool(solver.stats()["success"])))
+        x = np.array(onto_bounds(result["x"], qp.lbx, qp.ubx)).ravel()
+        out.append((x, bool(solver.stats()["success"])))
     return out
 
 
