@@ -273,8 +273,11 @@ def _check_bench_table(out: str, mpc_horizons: tuple[int, ...], exo_horizons: tu
     start = next(i for i, row in enumerate(rows) if row[:3] == ["PPCExoController", "mode", "3"]) + 2
     exo_rows = rows[start:start + 2 * len(exo_horizons)]
     assert [(int(row[0]), row[1]) for row in exo_rows] == [(n, s) for n in exo_horizons for s in ("daqp", "qrqp")]
-    assert all(0 < float(row[2]) <= float(row[3]) <= float(row[4]) for row in exo_rows)
-    assert all(1 <= int(row[5]) <= 100 for row in exo_rows if row[1] == "daqp")
+    assert all(0 < float(row[2]) <= float(row[3]) <= float(row[4]) and int(row[5]) >= 0 for row in exo_rows)
+    assert all(1 <= int(row[6]) <= 100 for row in exo_rows if row[1] == "daqp")
+    # The floor (each sample's least time over its replays): n/a without two passes, else at most the maximum.
+    for row in mpc_rows + exo_rows:
+        assert row[7:9] == ["n/a", "n/a"] or 0 < float(row[7]) <= float(row[8]) <= float(row[4]), row
     cosim = [row for row in rows if row[:1] in (["native"], ["pythonfmu"])]
     # ours, libcosim, their ratio; for the native FMUs also the FMUs' own C and each master's overhead
     assert [row[0] for row in cosim] == [kind for kind in cosim_kinds for _ in range(6 if kind == "native" else 3)]

@@ -96,14 +96,28 @@ def build_dir_of(native: Path) -> Path:
 
 class StepTiming(NamedTuple):
     """One internal step of generated C over a run: median, maximum and 99.9th percentile (ns), the most
-    iterations one of its QP solves took, and the cost of the step against its iterations (:func:`iteration_cost`;
-    both None for a model without the QP solver)."""
+    iterations one of its QP solves took, the cost of the step against its iterations (:func:`iteration_cost`;
+    both None for a model without the QP solver), and the floor: (99.9th percentile, maximum) over the samples
+    of each sample's least time in its replays (:func:`replay_floor`; None without a QP solver or replays)."""
 
     median: float
     maximum: float
     p999: float
     iterations: int | None
     cost: tuple[float, float] | None
+    floor: tuple[float, float] | None = None
+
+
+def replay_floor(times_ns: np.ndarray, samples: int) -> tuple[float, float] | None:
+    """(99.9th percentile, maximum) over ``samples`` samples of each one's least time: ``times_ns`` are steps that
+    replay the samples in turn, each pass from the initial state (the same work), so the least of a sample's passes
+    leaves out what preempted the others. None with fewer than two passes."""
+    if samples < 1 or len(times_ns) < 2 * samples:
+        return None
+    least = np.full(samples, np.inf)
+    np.minimum.at(least, np.arange(len(times_ns)) % samples, times_ns)
+    ordered = np.sort(least)
+    return float(ordered[int(0.999 * (samples - 1))]), float(ordered[-1])
 
 
 def iteration_cost(times_ns: np.ndarray, iterations: np.ndarray) -> tuple[float, float] | None:
@@ -160,7 +174,8 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
         return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), None, None)
     logged = np.loadtxt(step_log, ndmin=2)
     return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), int(fields[4]),
-                      iteration_cost(logged[:, 0], logged[:, 1].astype(int)))
+                      iteration_cost(logged[:, 0], logged[:, 1].astype(int)),
+                      replay_floor(logged[:, 0], 0 if inputs is None else len(np.atleast_2d(inputs))))
 
 
 def time_law_steps(law: Law, n_steps: int = 5000) -> np.ndarray:
@@ -320,17 +335,20 @@ def time_spec_in_c(spec: FmuSpec, values: dict[str, float], inputs: np.ndarray,
     timing = time_generated_step(build_dir_of(native), spec.model_name, steps or len(inputs),
                                  {slots[name]: value for name, value in values.items()}, inputs)
     cost = None if timing.cost is None else (timing.cost[0] / 1000.0, timing.cost[1] / 1000.0)
+    floor = None if timing.floor is None else (timing.floor[0] / 1000.0, timing.floor[1] / 1000.0)
     return StepTiming(timing.median / 1000.0, timing.maximum / 1000.0, timing.p999 / 1000.0, timing.iterations,
-                      cost)
+                      cost, floor)
 
 
 def _worst_case_cells(timing: StepTiming, cap: int) -> str:
-    """us per iteration, and the step's time predicted at its most iterations and at the cap (fixed + per
-    iteration times the count); n/a without a fit."""
+    """The floor's 99.9th percentile and maximum (:func:`replay_floor`), us per iteration, and the step's time
+    predicted at its most iterations and at the cap (fixed + per iteration times the count); n/a where missing."""
+    floor = (f"{'n/a':>13s} {'n/a':>11s}" if timing.floor is None
+             else f"{timing.floor[0]:13.3f} {timing.floor[1]:11.3f}")
     if timing.cost is None:
-        return f"{'n/a':>9s} {'n/a':>10s} {'n/a':>10s}"
+        return f"{floor} {'n/a':>9s} {'n/a':>10s} {'n/a':>10s}"
     fixed, per_iteration = timing.cost
-    return (f"{per_iteration:9.3f} {fixed + per_iteration * timing.iterations:10.2f} "
+    return (f"{floor} {per_iteration:9.3f} {fixed + per_iteration * timing.iterations:10.2f} "
             f"{fixed + per_iteration * cap:10.2f}")
 
 
@@ -384,10 +402,13 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, each solver capped at "
              f"{FMU_MPC.max_iter} iterations (DAQP, the FMUs'; qrqp, the one it replaced); timed over {steps} steps "
              "(the loop's inputs replayed cyclically), pinned to one core where taskset is found; max_iter: the "
-             "most iterations of one QP (DAQP's count); us_iter: the step's time per iteration (a line through the "
-             "median time at each count), and the step's time it predicts at max_iter and at the cap",
+             "most iterations of one QP (DAQP's count); floor_p99.9, floor_max: over the samples, each one's least time "
+             "in its replays (every pass repeats the loop from the initial state: what preempted one pass is left "
+             "out), us; us_iter: the step's time per iteration (a line through the median time at each count), and "
+             "the step's time it predicts at max_iter and at the cap",
              f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
-             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
+             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'floor_p99.9':>13s} {'floor_max':>11s} {'us_iter':>9s} "
+             f"{'at_max_us':>10s} {'at_cap_us':>10s}"]
     for horizon in horizons:
         for solver in QP_SOLVERS:
             mpc = MpcParameters(horizon=horizon, moves=FMU_MPC.moves, weight_increment=1e-3,
@@ -428,7 +449,8 @@ def exo_mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = EXO_MPC
              f"iterations; timed over {steps} steps (the inputs replayed cyclically), pinned as above; qp_fallbacks "
              "(all joints) in the closed loop of that N and solver; columns as above",
              f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
-             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'us_iter':>9s} {'at_max_us':>10s} {'at_cap_us':>10s}"]
+             f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'floor_p99.9':>13s} {'floor_max':>11s} {'us_iter':>9s} "
+             f"{'at_max_us':>10s} {'at_cap_us':>10s}"]
     for horizon in horizons:
         for solver in QP_SOLVERS:
             mpc = dataclasses.replace(tuning, horizon=horizon, qp_solver=solver)

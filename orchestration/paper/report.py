@@ -163,7 +163,8 @@ def run_paper(out_dir: Path, fmu_dir: Path = Path("fmus"), docs_dir: Path | None
     (out_dir / "mpc.md").write_text(mpc_comparison_table(fmu_dir), encoding="utf-8")
     (out_dir / "mpc_mode3.md").write_text(
         "Mode 3 by horizon N and terminal weight w_t (M = 3, Table 2 and the shipped tuning otherwise; monolithic "
-        "loops, 10 s of gait on the true plant).\n\n" + mode3_horizon_table(), encoding="utf-8")
+        "loops, 10 s of gait on the true plant). Below the table: how far rounding-sized changes of a weight move "
+        "two of its rows.\n\n" + mode3_horizon_table(), encoding="utf-8")
     (out_dir / "jacobi.md").write_text(jacobi_table(fmu_dir, out_dir / "jacobi"), encoding="utf-8")
     (out_dir / "plant.md").write_text(parameter_table(sea_fmu_spec()), encoding="utf-8")
     for name, spec in (("siso_controller.md", siso_fmu_spec()), ("exo_controller.md", exo_fmu_spec()),
@@ -325,6 +326,9 @@ def example3_variants_table() -> str:
 #: Mode 3's horizon and terminal cost, (N, w_t at every joint): the shipped one (N = 10 with the cost-to-go),
 #: the same horizon without it, and the former default (N = 40 without it).
 MODE3_HORIZONS = ((10, 1.0), (10, 0.0), (5, 1.0), (20, 1.0), (40, 0.0), (40, 1.0))
+#: Relative changes of w_du that show how far rounding-sized differences move mode 3's metrics, and the rows of
+#: :data:`MODE3_HORIZONS` they are applied to (the shipped one and the former default).
+MODE3_NUDGES, MODE3_NUDGED = (-1e-12, 1e-12, 1e-10, 1e-8), ((10, 1.0), (40, 0.0))
 
 
 def mode3_horizon_table() -> str:
@@ -348,7 +352,32 @@ def mode3_horizon_table() -> str:
         inside = ", ".join(f"{100 * m['inside_fraction']:.4g}" for m in metrics)
         fallbacks = ", ".join(str(int(v)) for v in run["qp_fallback"].sum(axis=0))
         lines.append(f"| {horizon}{shipped} | {weight:g} | {rms} | {worst} | {inside} | {fallbacks} | {diverged} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + "".join(_mode3_nudged_line(params, *row) for row in MODE3_NUDGED)
+
+
+def _mode3_nudged_line(params: ExoControllerParameters, horizon: int, weight: float) -> str:
+    """Mode 3 at N = ``horizon``, w_t = ``weight`` with w_du moved by each of :data:`MODE3_NUDGES`: the range of its
+    metrics per joint, over those runs and the unmoved one."""
+    import dataclasses
+
+    from controller_fmu.exo_mpc import default_mpc
+
+    mpc = dataclasses.replace(default_mpc(), horizon=horizon, mpc_weight_terminal=(weight,) * 3)
+    metrics = []
+    for nudge in (0.0,) + MODE3_NUDGES:
+        weights = tuple(w * (1 + nudge) for w in mpc.mpc_weight_increment)
+        run = simulate_exo(params, mpc=dataclasses.replace(mpc, mpc_weight_increment=weights))
+        metrics.append((exo_metrics(run, params.T), int(run["qp_fallback"].sum()), run.diverged_at))
+
+    def spread(name: str, scale: float = 1.0) -> str:
+        return ", ".join(f"{min(scale * m[j][name] for m, _, _ in metrics):.3g}-"
+                         f"{max(scale * m[j][name] for m, _, _ in metrics):.3g}" for j in range(3))
+
+    nudges = ", ".join(f"{v:+g}" for v in MODE3_NUDGES)
+    return (f"- N = {horizon}, w_t = {weight:g}, with w_du moved by {nudges} (relative; {len(metrics)} runs with the "
+            f"unmoved one): RMS {spread('RMS_e')} deg, max {spread('max_abs_e')} deg, inside "
+            f"{spread('inside_fraction', 100)} %; fallbacks {sum(f for _, f, _ in metrics)}, diverged runs "
+            f"{sum(d is not None for _, _, d in metrics)}.\n")
 
 
 def run_example3(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[tuple[str, ExoRun]]:

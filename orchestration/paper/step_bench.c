@@ -4,7 +4,8 @@
  * from the initial state, timing each, and prints the median, the maximum and the 99.9th percentile in
  * nanoseconds (and, for a model with the QP solver, -DPPC_HAS_DAQP, the most iterations of one of its solves).
  * Arguments: N; an input file ("-" for the start values), whose
- * rows of MODEL_NU numbers are used in turn, sample by sample, cyclically; then
+ * rows of MODEL_NU numbers are used in turn, sample by sample, cyclically (each pass over them from the
+ * initial state again, so that every pass repeats the same steps); then
  * pairs "slot value" that override parameters (slot in p). Exits nonzero, with a message, if
  * the initial state or an evaluation fails. Hand-written; compiled against the FMU's sources.
  */
@@ -84,6 +85,8 @@ int main(int argc, char **argv) {
         double start;
         ModelStatus status;
         if (n_rows > 0) {
+            if (k > 0 && k % n_rows == 0 && model_initial_state(&m, &which) != MODEL_OK)
+                return fail(5, "the initial state failed at the start of a pass");
             memcpy(m.u, rows + (k % n_rows) * MODEL_NU, sizeof m.u);
             model_changed(&m);
         }
