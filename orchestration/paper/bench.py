@@ -164,18 +164,20 @@ def time_generated_step(build_dir: Path, model_name: str, steps: int = 20000,
         np.savetxt(input_file, np.atleast_2d(inputs), fmt="%.17g")
     pinned = ["taskset", "-c", "0"] if shutil.which("taskset") else []  # one core: no migration mid-run
     step_log = Path(build_dir) / model_name / "step_bench_log.txt"
-    environment = {**os.environ, "PPC_STEP_LOG": str(step_log)} if solver else None
+    # Each step's time (and iterations) for the floor over replayed inputs and the cost of an iteration.
+    logging = solver or inputs is not None
+    environment = {**os.environ, "PPC_STEP_LOG": str(step_log)} if logging else None
     run = subprocess.run([*pinned, str(harness), str(steps), input_file, *overrides], capture_output=True, text=True,
                          check=False, env=environment)
     if run.returncode != 0:
         raise RuntimeError(f"the step harness of {model_name} failed (exit status {run.returncode}): {run.stderr}")
     fields = run.stdout.split()
+    logged = np.loadtxt(step_log, ndmin=2) if logging else None
+    floor = None if inputs is None else replay_floor(logged[:, 0], len(np.atleast_2d(inputs)))
     if not solver:
-        return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), None, None)
-    logged = np.loadtxt(step_log, ndmin=2)
+        return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), None, None, floor)
     return StepTiming(float(fields[0]), float(fields[1]), float(fields[2]), int(fields[4]),
-                      iteration_cost(logged[:, 0], logged[:, 1].astype(int)),
-                      replay_floor(logged[:, 0], 0 if inputs is None else len(np.atleast_2d(inputs))))
+                      iteration_cost(logged[:, 0], logged[:, 1].astype(int)), floor)
 
 
 def time_law_steps(law: Law, n_steps: int = 5000) -> np.ndarray:
