@@ -243,7 +243,8 @@ mpc_&lt;joint&gt;_a[1..5], mpc_&lt;joint&gt;_b[1..5] (an ARX model in rad per N.
 SEA joint with its spring, rotor and current loop, linearized and discretized), over mpc_horizon samples with mpc_moves decided
 increments (both fixed when the FMU is built), weights mpc_weight_error, mpc_weight_input, mpc_weight_increment,
 mpc_weight_terminal (on the joint model's infinite-horizon cost of the state at the horizon's end, computed once
-when initialization ends; a model whose cost does not converge is refused there), and the bounds |tau| &lt;= tau_max, |tau(k) - tau(k-1)| &lt;= dtau_max. Its target is the desired next error
+when initialization ends; a model whose cost does not converge is refused there), and the bounds
+|tau| &lt;= tau_max, |tau(k) - tau(k-1)| &lt;= dtau_max. Its target is the desired next error
 E*(k+1) of the PPC part. The three QPs are solved by DAQP, once per sample. A joint whose QP solution
 fails the acceptance test takes mode 2's torque, clipped to the bounds: qp_fallback[i] is then 1 and a warning
 is logged. Before the first sample the torque is taken as tau_0 + tau_ff(0).</p>

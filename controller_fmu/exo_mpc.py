@@ -109,6 +109,8 @@ from .mpc_laws import (QP_SOLVER, check_qp_solver, prediction_matrices, qp_resul
 
 #: Order (na = nb) of each joint's ARX model.
 JOINT_ORDER = 5
+#: Per joint, the measured past the prediction starts from: y(k-1), 4 dy, 4 dtau_fb.
+HISTORY_SIZE = 2 * JOINT_ORDER - 1
 #: Diagnostics of mode 3: those of the other modes, then per joint the MPC's own.
 DIAGNOSTICS = tuple(EXO_DIAGNOSTICS) + ("qp_fallback", "qp_residual", "qp_violation")
 #: Per-joint tuning of mode 3, in the order of its parameter vector (after the models): (name, unit, meaning).
@@ -279,8 +281,8 @@ def _cost_to_go(P: dict, joint: int) -> tuple:
 
 
 def _joint_tail_size(moves: int) -> int:
-    """Per joint: y(k-1), 4 dy, 4 dtau_fb, M warm-start values, the cost-to-go weight (TERMINAL_SIZE^2)."""
-    return 2 * JOINT_ORDER - 1 + moves + TERMINAL_SIZE ** 2
+    """Per joint: the history (:data:`HISTORY_SIZE`), M warm-start values, the cost-to-go weight (TERMINAL_SIZE^2)."""
+    return HISTORY_SIZE + moves + TERMINAL_SIZE ** 2
 
 
 def mpc_state_size(moves: int) -> int:
@@ -294,7 +296,7 @@ def mpc_initial_function(moves: int) -> ca.Function:
     joint's cost-to-go weight ``w_t P`` (computed here once: it depends on parameters only)."""
     p_mpc = ca.MX.sym("p_mpc", len(parameter_names()))
     P = dict(zip(parameter_names(), ca.vertsplit(p_mpc)))
-    tails = [ca.vertcat(ca.DM.zeros(2 * JOINT_ORDER - 1 + moves), ca.vec(_cost_to_go(P, i)[0])) for i in range(N)]
+    tails = [ca.vertcat(ca.DM.zeros(HISTORY_SIZE + moves), ca.vec(_cost_to_go(P, i)[0])) for i in range(N)]
     return ca.Function("exo_mpc_initial", [p_mpc], [ca.vertcat(*tails)], ["p_mpc"], ["x0_mpc"])
 
 
@@ -333,7 +335,7 @@ def _joint_problems(horizon: int, moves: int, x, w, p, p_mpc) -> tuple[list[list
     u_prev = tau_1 - ff_1
     w_used = ca.if_else(valid, w, ca.DM.zeros(w.numel()))
     q_ref, q = w_used[:N], w_used[INPUT_NAMES.index('q') * N:(INPUT_NAMES.index('q') + 1) * N]
-    per_joint, n_history = _joint_tail_size(moves), 2 * JOINT_ORDER - 1
+    per_joint, n_history = _joint_tail_size(moves), HISTORY_SIZE
     problems, joints = [], []
     for i in range(N):
         tail = x[STATE_SIZE + i * per_joint:STATE_SIZE + (i + 1) * per_joint]

@@ -231,8 +231,9 @@ def qp_problem(horizon: int, moves: int) -> ca.Function:
     minimises ``w_e |F + G z - target|^2 + w_u |u_prev + L z|^2 + w_du |z|^2`` over the N
     samples (``G`` given for N increments, ``L`` the running sum: ``u(k+j-1) = u_prev + z_1 +
     ... + z_j``) plus a terminal cost ``z' h_terminal z + 2 g_terminal' z`` (the cost-to-go of
-    :mod:`controller_fmu.cost_to_go` at the horizon's end; zero for none) subject to ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and
-    ``du0_lo <= z_1 <= du0_hi``; ``warm`` is the previous solution (shifted here).
+    :mod:`controller_fmu.cost_to_go` at the horizon's end; zero for none) subject to
+    ``u_lo <= u(k+j-1) <= u_hi``, ``|z_j| <= du_max`` for j >= 2 and ``du0_lo <= z_1 <= du0_hi``;
+    ``warm`` is the previous solution (shifted here).
 
     ``qp_problem(*QP_INPUTS) -> (h, g, a, lba, uba, lbx, ubx, x0, d)``: the solver's data in the
     scaled variables ``z / d``.

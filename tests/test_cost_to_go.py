@@ -49,8 +49,8 @@ def test_cost_to_go_is_the_cost_its_closed_loop_accumulates(joint, w_du):
     for _ in range(3):
         s0 = rng.normal(0.0, 1.0, len(a) + len(b)) * np.r_[1e-2, np.full(len(a), 1e-4), np.full(len(b) - 1, 1.0)]
         # 1e-7: the loop's slowest pole is below 0.975, so 20 000 samples leave nothing out; what is left is P's
-        # accuracy (1e-8 of max|P| at most) on a sum that cancels little. A cost counted from e(m) instead of e(m+1), or a
-        # missing w_du, is off by percents.
+        # accuracy (1e-8 of max|P| at most) on a sum that cancels little. A cost counted from e(m) instead of
+        # e(m+1), or a missing w_du, is off by percents.
         assert_allclose(s0 @ P @ s0, ref.closed_loop_cost(P, s0, a, b, 2.0, w_du, 20_000), rtol=1e-7)
 
 

@@ -98,7 +98,7 @@ class StepTiming(NamedTuple):
     """One internal step of generated C over a run: median, maximum and 99.9th percentile (ns), the most
     iterations one of its QP solves took, the cost of the step against its iterations (:func:`iteration_cost`;
     both None for a model without the QP solver), and the floor: (99.9th percentile, maximum) over the samples
-    of each sample's least time in its replays (:func:`replay_floor`; None without a QP solver or replays)."""
+    of each sample's least time in its replays (:func:`replay_floor`; None without two passes over given inputs)."""
 
     median: float
     maximum: float
@@ -404,10 +404,10 @@ def mpc_bench_lines(builds: BenchBuilds, horizons: tuple[int, ...] = MPC_HORIZON
              f"|u| <= {MPC_BENCH_U_MAX:g}, |du| <= {MPC_BENCH_DU_MAX:g}, M = {FMU_MPC.moves}, each solver capped at "
              f"{FMU_MPC.max_iter} iterations (DAQP, the FMUs'; qrqp, the one it replaced); timed over {steps} steps "
              "(the loop's inputs replayed cyclically), pinned to one core where taskset is found; max_iter: the "
-             "most iterations of one QP (DAQP's count); floor_p99.9, floor_max: over the samples, each one's least time "
-             "in its replays (every pass repeats the loop from the initial state: what preempted one pass is left "
-             "out), us; us_iter: the step's time per iteration (a line through the median time at each count), and "
-             "the step's time it predicts at max_iter and at the cap",
+             "most iterations of one QP (DAQP's count); floor_p99.9, floor_max: over the samples, each one's least "
+             "time in its replays (every pass repeats the loop from the initial state: what preempted one pass is "
+             "left out), us; us_iter: the step's time per iteration (a line through the median time at each count), "
+             "and the step's time it predicts at max_iter and at the cap",
              f"{'horizon N':10s} {'solver':7s} {'median_us':>10s} {'p99.9_us':>10s} {'max_us':>10s} "
              f"{'qp_fallbacks':>13s} {'max_iter':>9s} {'floor_p99.9':>13s} {'floor_max':>11s} {'us_iter':>9s} "
              f"{'at_max_us':>10s} {'at_cap_us':>10s}"]

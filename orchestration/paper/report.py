@@ -4,6 +4,7 @@ stability table of the exoskeleton controllers."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import re
 import time
@@ -17,6 +18,7 @@ from controller_fmu.exo_laws import ExoControllerParameters, ExoMode, Feedforwar
 from controller_fmu.nominal_model import NominalModel
 from controller_fmu.mpc_laws import MpcParameters
 from controller_fmu.exo_fmu import exo_delayed_fmu_spec, exo_fmu_spec
+from controller_fmu.exo_mpc import ExoMpcParameters, default_mpc
 from controller_fmu.siso_fmu import FMU_MPC, siso_delayed_fmu_spec, siso_fmu_spec
 from controller_fmu.siso_laws import Law
 from fmu_builder import FmuSpec
@@ -334,50 +336,51 @@ MODE3_NUDGES, MODE3_NUDGED = (-1e-12, 1e-12, 1e-10, 1e-8), ((10, 1.0), (40, 0.0)
 def mode3_horizon_table() -> str:
     """Markdown: mode 3 (Table 2, the shipped MPC otherwise) at each of :data:`MODE3_HORIZONS`, 10 s on the true
     plant (monolithic loops), per joint the RMS error, the largest error, the share inside the funnel and the
-    samples whose QP solution was rejected."""
-    import dataclasses
-
-    from controller_fmu.exo_mpc import default_mpc
-
+    samples whose QP solution was rejected; below it, :func:`_mode3_nudged_line` for each of :data:`MODE3_NUDGED`."""
     lines = ["| N | terminal weight w_t | RMS error hip, knee, ankle (deg) | max error (deg) | inside the funnel "
              "(%) | QP fallbacks | diverged at (s) |", "|---|---|---|---|---|---|---|"]
     params = ExoControllerParameters(mode=ExoMode.MPC_FF_PPC)
+    unmoved = {}
     for horizon, weight in MODE3_HORIZONS:
-        mpc = dataclasses.replace(default_mpc(), horizon=horizon, mpc_weight_terminal=(weight,) * 3)
+        mpc = _mode3_mpc(horizon, weight)
         run = simulate_exo(params, mpc=mpc)
         metrics = exo_metrics(run, params.T)
+        unmoved[horizon, weight] = (metrics, run)
         shipped = " (shipped)" if mpc == default_mpc() else ""
         diverged = "" if run.diverged_at is None else f"{run.diverged_at:.3f}"
         rms, worst = (", ".join(f"{m[name]:.3g}" for m in metrics) for name in ("RMS_e", "max_abs_e"))
         inside = ", ".join(f"{100 * m['inside_fraction']:.4g}" for m in metrics)
         fallbacks = ", ".join(str(int(v)) for v in run["qp_fallback"].sum(axis=0))
         lines.append(f"| {horizon}{shipped} | {weight:g} | {rms} | {worst} | {inside} | {fallbacks} | {diverged} |")
-    return "\n".join(lines) + "\n\n" + "".join(_mode3_nudged_line(params, *row) for row in MODE3_NUDGED)
+    nudged = "".join(_mode3_nudged_line(params, row, unmoved[row]) for row in MODE3_NUDGED)
+    return "\n".join(lines) + "\n\n" + nudged
 
 
-def _mode3_nudged_line(params: ExoControllerParameters, horizon: int, weight: float) -> str:
-    """Mode 3 at N = ``horizon``, w_t = ``weight`` with w_du moved by each of :data:`MODE3_NUDGES`: the range of its
-    metrics per joint, over those runs and the unmoved one."""
-    import dataclasses
+def _mode3_mpc(horizon: int, weight: float) -> ExoMpcParameters:
+    """The shipped MPC at N = ``horizon`` with w_t = ``weight`` at every joint."""
+    return dataclasses.replace(default_mpc(), horizon=horizon, mpc_weight_terminal=(weight,) * 3)
 
-    from controller_fmu.exo_mpc import default_mpc
 
-    mpc = dataclasses.replace(default_mpc(), horizon=horizon, mpc_weight_terminal=(weight,) * 3)
-    metrics = []
-    for nudge in (0.0,) + MODE3_NUDGES:
+def _mode3_nudged_line(params: ExoControllerParameters, row: tuple[int, float], unmoved: tuple) -> str:
+    """Mode 3 at ``row`` (N, w_t) with w_du moved by each of :data:`MODE3_NUDGES`: the range of its metrics per joint,
+    over those runs and the ``unmoved`` one ((metrics, run) from the table)."""
+    mpc = _mode3_mpc(*row)
+    results = [unmoved]
+    for nudge in MODE3_NUDGES:
         weights = tuple(w * (1 + nudge) for w in mpc.mpc_weight_increment)
         run = simulate_exo(params, mpc=dataclasses.replace(mpc, mpc_weight_increment=weights))
-        metrics.append((exo_metrics(run, params.T), int(run["qp_fallback"].sum()), run.diverged_at))
+        results.append((exo_metrics(run, params.T), run))
 
     def spread(name: str, scale: float = 1.0) -> str:
-        return ", ".join(f"{min(scale * m[j][name] for m, _, _ in metrics):.3g}-"
-                         f"{max(scale * m[j][name] for m, _, _ in metrics):.3g}" for j in range(3))
+        return ", ".join(f"{min(scale * m[j][name] for m, _ in results):.3g}-"
+                         f"{max(scale * m[j][name] for m, _ in results):.3g}" for j in range(3))
 
     nudges = ", ".join(f"{v:+g}" for v in MODE3_NUDGES)
-    return (f"- N = {horizon}, w_t = {weight:g}, with w_du moved by {nudges} (relative; {len(metrics)} runs with the "
+    fallbacks = sum(int(run["qp_fallback"].sum()) for _, run in results)
+    diverged = sum(run.diverged_at is not None for _, run in results)
+    return (f"- N = {row[0]}, w_t = {row[1]:g}, with w_du moved by {nudges} (relative; {len(results)} runs with the "
             f"unmoved one): RMS {spread('RMS_e')} deg, max {spread('max_abs_e')} deg, inside "
-            f"{spread('inside_fraction', 100)} %; fallbacks {sum(f for _, f, _ in metrics)}, diverged runs "
-            f"{sum(d is not None for _, _, d in metrics)}.\n")
+            f"{spread('inside_fraction', 100)} %; fallbacks {fallbacks}, diverged runs {diverged}.\n")
 
 
 def run_example3(out_dir: Path, fmu_dir: Path = Path("fmus")) -> list[tuple[str, ExoRun]]:
